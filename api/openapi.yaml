@@ -404,7 +404,11 @@ components:
         controller: {type: string, description: A name from GET /controllers.}
         model: {type: string, description: A model id from GET /models.}
         scenario:
-          description: A built-in scenario name (GET /scenarios) or an inline scenario.
+          description: |
+            A built-in scenario name (GET /scenarios) or an inline scenario
+            object in the `collic-control` scenario schema (name, description,
+            duration at most 30 s, motion.coordinates, output.channels, window;
+            see crates/collic-control/scenarios/rear-sled-example.json).
           oneOf:
             - {type: string}
             - {type: object}

@@ -48,6 +48,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod c3d;
 pub mod calibrate;
 pub mod cli;
 mod error;

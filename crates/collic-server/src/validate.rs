@@ -587,21 +587,48 @@ fn check_trace_spec(errors: &mut Vec<FieldError>, t: &Map<String, Value>) -> Tra
         }
     };
     if format == TraceFormat::C3d {
-        for key in ["head_marker", "platform_marker"] {
-            match t.get(key) {
-                Some(Value::String(s)) if !s.is_empty() => {}
-                _ => errors.push(FieldError::new(
-                    format!("trace/{key}"),
-                    "is required for a C3D trace (marker label)",
-                )),
-            }
+        match t.get("head_marker") {
+            Some(Value::String(s)) if !s.is_empty() => {}
+            _ => errors.push(FieldError::new(
+                "trace/head_marker",
+                "is required for a C3D trace (marker label)",
+            )),
+        }
+        let labels = |v: &Value| {
+            v.as_array().is_some_and(|a| {
+                a.len() == 3 && a.iter().all(|l| l.as_str().is_some_and(|s| !s.is_empty()))
+            })
+        };
+        match (t.get("platform_marker"), t.get("platform_markers")) {
+            (Some(Value::String(s)), None) if !s.is_empty() => {}
+            (None, Some(v)) if labels(v) => {}
+            (None, Some(_)) => errors.push(FieldError::new(
+                "trace/platform_markers",
+                "must be three marker labels (origin, x-axis point, plane point)",
+            )),
+            (Some(_), Some(_)) => errors.push(FieldError::new(
+                "trace/platform_marker",
+                "give platform_marker or platform_markers, not both",
+            )),
+            _ => errors.push(FieldError::new(
+                "trace/platform_marker",
+                "is required for a C3D trace (marker label), or platform_markers with three labels",
+            )),
         }
         match t.get("axis").and_then(Value::as_str) {
-            Some("x" | "y" | "z") => {}
+            Some("x" | "y" | "z" | "-x" | "-y" | "-z") => {}
             _ => errors.push(FieldError::new(
                 "trace/axis",
-                "is required for a C3D trace: \"x\", \"y\" or \"z\"",
+                "is required for a C3D trace: \"x\", \"y\", \"z\" (or \"-x\", \"-y\", \"-z\")",
             )),
+        }
+        if let Some(v) = t.get("time_offset_s") {
+            if !v.as_f64().is_some_and(f64::is_finite) {
+                errors.push(FieldError::new(
+                    "trace/time_offset_s",
+                    "must be a finite number (s)",
+                ));
+            }
         }
     }
     if let Some(c) = t.get("content") {

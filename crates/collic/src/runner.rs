@@ -2,6 +2,7 @@
 //! trace become a `collic-fit` calibration.
 
 use collic_control::{schema, ControllerKind, Scenario};
+use collic_fit::c3d::{trace_from_c3d, C3dSpec};
 use collic_fit::calibrate::calibrate;
 use collic_fit::cli::{build_problem, CalibrateArgs};
 use collic_server::{
@@ -10,7 +11,7 @@ use collic_server::{
 };
 use collic_store::TraceFormat;
 use serde_json::{json, Value};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc;
 
@@ -52,7 +53,15 @@ impl FitRunner {
     }
 
     /// Translate a job config into the calibrate command's arguments.
-    fn args(&self, config: &Value, trace: PathBuf) -> Result<CalibrateArgs, Vec<FieldError>> {
+    ///
+    /// An inline scenario is parsed and checked here; with `scenario_dir` it is
+    /// also written there as `scenario.json` for the fit to load.
+    fn args(
+        &self,
+        config: &Value,
+        trace: PathBuf,
+        scenario_dir: Option<&Path>,
+    ) -> Result<CalibrateArgs, Vec<FieldError>> {
         let mut errs = vec![];
         let controller = config["controller"].as_str().unwrap_or("").to_string();
         if controller.parse::<ControllerKind>().is_err() {
@@ -61,23 +70,13 @@ impl FitRunner {
                 format!("unknown controller `{controller}`"),
             ));
         }
-        let scenario = match &config["scenario"] {
-            Value::String(s) => s.clone(),
-            Value::Null => "dil-braking".into(),
-            _ => {
-                errs.push(FieldError::new(
-                    "scenario",
-                    "inline scenarios are not supported yet: use a built-in name",
-                ));
+        let scenario = match scenario_spec(config, scenario_dir) {
+            Ok(s) => s,
+            Err(e) => {
+                errs.extend(e);
                 String::new()
             }
         };
-        if !scenario.is_empty() && !BUILTIN_SCENARIOS.contains(&scenario.as_str()) {
-            errs.push(FieldError::new(
-                "scenario",
-                format!("unknown scenario `{scenario}`"),
-            ));
-        }
         let objective = match &config["objective"] {
             Value::String(s) => s.clone(),
             Value::Object(o) => o
@@ -157,6 +156,137 @@ impl FitRunner {
     }
 }
 
+/// Longest inline scenario the service runs (s of simulated time).
+pub const MAX_INLINE_SCENARIO_S: f64 = 30.0;
+
+/// The scenario argument of the fit: a built-in name, or an inline scenario
+/// object (validated; written to `dir/scenario.json` when `dir` is given).
+fn scenario_spec(config: &Value, dir: Option<&Path>) -> Result<String, Vec<FieldError>> {
+    match &config["scenario"] {
+        Value::Null => Ok("dil-braking".into()),
+        Value::String(s) if BUILTIN_SCENARIOS.contains(&s.as_str()) => Ok(s.clone()),
+        Value::String(s) => Err(vec![FieldError::new(
+            "scenario",
+            format!(
+                "unknown scenario `{s}` (built-ins: {}; or give an inline scenario object)",
+                BUILTIN_SCENARIOS.join(", ")
+            ),
+        )]),
+        Value::Object(_) => {
+            let text = config["scenario"].to_string();
+            let sc = Scenario::from_json(&text).map_err(|e| {
+                vec![match e {
+                    collic_control::ControlError::Input { field, message } => {
+                        FieldError::new(format!("scenario/{}", field.replace('.', "/")), message)
+                    }
+                    other => FieldError::new("scenario", other.to_string()),
+                }]
+            })?;
+            if sc.duration > MAX_INLINE_SCENARIO_S {
+                return Err(vec![FieldError::new(
+                    "scenario/duration",
+                    format!(
+                        "{} s is above the service's cap of {MAX_INLINE_SCENARIO_S} s",
+                        sc.duration
+                    ),
+                )]);
+            }
+            match dir {
+                Some(d) => {
+                    let p = d.join("scenario.json");
+                    std::fs::write(&p, text).map_err(|e| {
+                        vec![FieldError::new("scenario", format!("cannot stage: {e}"))]
+                    })?;
+                    Ok(p.display().to_string())
+                }
+                None => Ok(format!("inline:{}", sc.name)),
+            }
+        }
+        _ => Err(vec![FieldError::new(
+            "scenario",
+            "must be a built-in scenario name or an inline scenario object",
+        )]),
+    }
+}
+
+/// The C3D marker spec of a job config (`trace.head_marker`, one
+/// `trace.platform_marker` or three `trace.platform_markers`, `trace.axis`,
+/// optional `trace.time_offset_s` and `trace.channel`).
+fn c3d_spec(config: &Value) -> Result<C3dSpec, Vec<FieldError>> {
+    let t = &config["trace"];
+    let mut errs = vec![];
+    let head = t["head_marker"].as_str().unwrap_or_default().to_string();
+    if head.is_empty() {
+        errs.push(FieldError::new(
+            "trace/head_marker",
+            "is required for a C3D trace (marker label)",
+        ));
+    }
+    let platform: Vec<String> = match (&t["platform_marker"], &t["platform_markers"]) {
+        (Value::String(p), Value::Null) => vec![p.clone()],
+        (Value::Null, Value::Array(a)) => a
+            .iter()
+            .filter_map(Value::as_str)
+            .map(String::from)
+            .collect(),
+        (Value::Null, Value::Null) => {
+            errs.push(FieldError::new(
+                "trace/platform_marker",
+                "is required for a C3D trace (or trace/platform_markers with three labels)",
+            ));
+            vec![]
+        }
+        _ => {
+            errs.push(FieldError::new(
+                "trace/platform_marker",
+                "give platform_marker (a label) or platform_markers (three labels), not both",
+            ));
+            vec![]
+        }
+    };
+    let axis = t["axis"].as_str().unwrap_or_default().to_string();
+    let time_offset_s = match &t["time_offset_s"] {
+        Value::Null => 0.0,
+        v => v.as_f64().unwrap_or(f64::NAN),
+    };
+    let channel = t["channel"].as_str().map(String::from);
+    if !errs.is_empty() {
+        return Err(errs);
+    }
+    Ok(C3dSpec {
+        head,
+        platform,
+        axis,
+        time_offset_s,
+        channel,
+    })
+}
+
+fn fit_field_error(e: collic_fit::FitError) -> FieldError {
+    match e {
+        collic_fit::FitError::Input { field, message } => FieldError::new(field, message),
+        other => FieldError::new("trace", other.to_string()),
+    }
+}
+
+/// A C3D upload as trace CSV text, checked against the config's window.
+fn c3d_to_csv(config: &Value, bytes: &[u8]) -> Result<String, Vec<FieldError>> {
+    let spec = c3d_spec(config)?;
+    let trace = trace_from_c3d(bytes, &spec, "trace.c3d").map_err(|e| vec![fit_field_error(e)])?;
+    let (t0, t1) = trace.span();
+    if let Some(w) = config.get("window") {
+        if let (Some(a), Some(b)) = (w["start_s"].as_f64(), w["end_s"].as_f64()) {
+            if a < t0 - 1e-9 || b > t1 + 1e-9 {
+                return Err(vec![FieldError::new(
+                    "window",
+                    format!("[{a}, {b}] s is outside the C3D record ({t0} to {t1} s)"),
+                )]);
+            }
+        }
+    }
+    Ok(trace.to_csv())
+}
+
 fn temp_trace(job: &str, bytes: &[u8]) -> Result<(tempfile::TempDir, PathBuf), JobError> {
     let dir = tempfile::tempdir().map_err(|e| JobError::failed("io", e.to_string()))?;
     let safe: String = job
@@ -175,14 +305,18 @@ impl JobRunner for FitRunner {
         progress: &mut dyn FnMut(Value),
         cancel: &AtomicBool,
     ) -> Result<FitOutput, JobError> {
-        if job.trace_format != TraceFormat::Csv {
-            return Err(JobError::Invalid(vec![FieldError::new(
-                "trace.format",
-                "only CSV traces can be fitted yet (C3D marker processing is not implemented)",
-            )]));
-        }
-        let (_dir, path) = temp_trace(job.job_id, job.trace)?;
-        let args = self.args(job.config, path).map_err(JobError::Invalid)?;
+        let csv;
+        let trace_bytes = match job.trace_format {
+            TraceFormat::Csv | TraceFormat::Json => job.trace,
+            TraceFormat::C3d => {
+                csv = c3d_to_csv(job.config, job.trace).map_err(JobError::Invalid)?;
+                csv.as_bytes()
+            }
+        };
+        let (dir, path) = temp_trace(job.job_id, trace_bytes)?;
+        let args = self
+            .args(job.config, path, Some(dir.path()))
+            .map_err(JobError::Invalid)?;
         let (problem, opts) = build_problem(&args)
             .map_err(|e| JobError::failed("invalid_problem", format!("{e:#}")))?;
         let (tx, rx) = mpsc::channel::<Value>();
@@ -238,8 +372,21 @@ impl JobRunner for FitRunner {
         })
     }
 
-    fn validate(&self, config: &Value, _trace: &TraceInput<'_>) -> Result<(), Vec<FieldError>> {
-        self.args(config, PathBuf::from("trace.csv")).map(|_| ())
+    fn validate(&self, config: &Value, trace: &TraceInput<'_>) -> Result<(), Vec<FieldError>> {
+        let mut errs = match self.args(config, PathBuf::from("trace.csv"), None) {
+            Ok(_) => vec![],
+            Err(e) => e,
+        };
+        if trace.format == TraceFormat::C3d {
+            if let Err(e) = c3d_to_csv(config, trace.bytes) {
+                errs.extend(e);
+            }
+        }
+        if errs.is_empty() {
+            Ok(())
+        } else {
+            Err(errs)
+        }
     }
 
     fn catalog(&self) -> Catalog {
