@@ -858,8 +858,13 @@ pub fn nbdl_frontal_from_csv(path: &Path) -> Result<Scenario, ControlError> {
 /// - trailing rows whose values are all exactly 0 are dropped (the source's
 ///   NaN padding);
 /// - outputs with references: head rotation in space, flexion +
-///   (`-head_rotz_deg` vs `head_roty_deg`), head x and z (down) relative to
+///   (`-head_rotz_deg` vs `head_roty_deg`), head x and z (up) relative to
 ///   T1 in sled axes, mm (`head_x_mm - t1_x_mm`, `head_z_mm - t1_z_mm`).
+///   The data's z sign is inferred, not documented: the head drops relative
+///   to T1 as it flexes 80-90 deg, and the measured difference is negative
+///   (-160 to -250 mm) in every run, so the data's z is taken as up-positive
+///   (the model's y). (Session 1 compared against z-down, which inverted the
+///   z channel and capped its ISO rating near 0.2.)
 /// - duration: the record's, at most 0.25 s (the paper's 250 ms).
 pub fn nbdl_frontal_from_str(csv: &str, source: &str) -> Result<Scenario, ControlError> {
     let mut lines = csv
@@ -961,7 +966,7 @@ pub fn nbdl_frontal_from_str(csv: &str, source: &str) -> Result<Scenario, Contro
     let mut cz = measured(
         "head_z_rel_t1_mm",
         "mm",
-        vec![term("head_y_m", -1000.0), term("t1_y_m", 1000.0)],
+        vec![term("head_y_m", 1000.0), term("t1_y_m", -1000.0)],
         true,
     );
     cz.reference = Some(reference(hz));
