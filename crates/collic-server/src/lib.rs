@@ -44,6 +44,7 @@
 #![deny(missing_docs)]
 
 mod config;
+pub mod dashboard;
 mod error;
 mod metrics;
 mod routes;

@@ -81,6 +81,8 @@ pub fn app(state: AppState) -> Router {
     for (path, _, method_router) in route_table() {
         router = router.route(path, method_router);
     }
+    // The dashboard (not API routes: not in the route table or the OpenAPI document).
+    let router = router.merge(crate::dashboard::router());
     let cors = cors_layer(&state.inner.cors_origins);
     let router = router
         .fallback(no_route)

@@ -1024,3 +1024,46 @@ fn graceful_shutdown_puts_a_running_job_back_in_the_queue() {
     assert_eq!(job.attempts, 0, "an interrupted attempt is not counted");
     assert!(job.lease_owner.is_none());
 }
+
+#[test]
+fn dashboard_is_served_without_a_token_with_types_and_cache_headers() {
+    let server = start(|c| c.token = Some("s3cret".into()));
+    let index = req("GET", "/").send(server.addr);
+    assert_eq!(index.status, 200, "{}", index.text());
+    assert_eq!(
+        index.header("content-type"),
+        Some("text/html; charset=utf-8")
+    );
+    assert_eq!(index.header("cache-control"), Some("no-cache"));
+    assert!(index.text().contains("/assets/app.js"));
+    for (name, ty) in [
+        ("app.js", "text/javascript; charset=utf-8"),
+        ("app.css", "text/css; charset=utf-8"),
+    ] {
+        assert!(collic_server::dashboard::asset_names().contains(&name));
+        let r = req("GET", &format!("/assets/{name}")).send(server.addr);
+        assert_eq!(r.status, 200, "{name}: {}", r.text());
+        assert_eq!(r.header("content-type"), Some(ty), "{name}");
+        assert_eq!(r.header("x-content-type-options"), Some("nosniff"));
+        let tag = r.header("etag").expect("etag").to_string();
+        let again = req("GET", &format!("/assets/{name}"))
+            .header("if-none-match", &tag)
+            .send(server.addr);
+        assert_eq!(again.status, 304, "{name} revalidates");
+        assert!(again.body.is_empty());
+    }
+    let missing = req("GET", "/assets/nope.js").send(server.addr);
+    assert_eq!(missing.status, 404);
+    assert!(missing
+        .header("content-type")
+        .is_some_and(|t| t.starts_with("application/problem+json")));
+    // Not API routes: absent from the route table (and the OpenAPI document).
+    assert!(!collic_server::routes().iter().any(|(_, p)| *p == "/"));
+    // Mutating calls still need the token.
+    let post = req("POST", "/").send(server.addr);
+    assert!(
+        post.status == 401 || post.status == 405,
+        "POST / -> {}",
+        post.status
+    );
+}

@@ -168,6 +168,83 @@ fn temp_trace(job: &str, bytes: &[u8]) -> Result<(tempfile::TempDir, PathBuf), J
     Ok((dir, p))
 }
 
+/// At most this many samples per curve in [`curves`] (longer series are
+/// decimated by a stride).
+const MAX_CURVE_POINTS: usize = 600;
+
+fn decimate(v: &[f64], stride: usize) -> Vec<f64> {
+    v.iter().step_by(stride.max(1)).copied().collect()
+}
+
+/// The series the dashboard plots for a finished fit (`collic-curves/1`):
+/// measured vs simulated signal per target on the objective's window grid,
+/// the mean muscle activation over time per case, and every PSO particle per
+/// generation (with the free parameters' names, units and bounds). A failed
+/// re-simulation leaves `fit` and `activation` empty and says why in `error`.
+fn curves(problem: &collic_fit::calibrate::Problem, fit: &collic_fit::calibrate::Fit) -> Value {
+    let x: Vec<f64> = fit.fitted.iter().map(|f| f.value).collect();
+    let mut fits = vec![];
+    let mut activation = vec![];
+    let mut error = Value::Null;
+    match problem.responses(&x) {
+        Ok(rs) => {
+            for (k, case) in problem.objective.cases.iter().enumerate() {
+                let Some(resp) = rs.get(k) else { continue };
+                for t in &case.targets {
+                    match t.simulated(&case.scenario, resp) {
+                        Ok(sim) => fits.push(json!({
+                            "case": case.name,
+                            "channel": t.channel,
+                            "column": t.column,
+                            "unit": t.unit,
+                            "time_s": t.grid,
+                            "measured": t.values,
+                            "simulated": sim,
+                        })),
+                        Err(e) => error = json!(e.to_string()),
+                    }
+                }
+                if let (Some(time), Some(mean)) =
+                    (resp.channel("time_s"), resp.channel("activation_mean"))
+                {
+                    let stride = time.len().div_ceil(MAX_CURVE_POINTS);
+                    activation.push(json!({
+                        "case": case.name,
+                        "time_s": decimate(&time, stride),
+                        "activation_mean": decimate(&mean, stride),
+                    }));
+                }
+            }
+        }
+        Err(e) => error = json!(e.to_string()),
+    }
+    let generations: Vec<Value> = fit
+        .history
+        .generations
+        .iter()
+        .map(|g| {
+            json!({
+                "generation": g.generation,
+                "evaluations": g.evaluations,
+                "best_cost": g.best_cost,
+                "positions": g.positions,
+            })
+        })
+        .collect();
+    json!({
+        "schema": "collic-curves/1",
+        "fit": fits,
+        "activation": activation,
+        "swarm": {
+            "parameters": problem.free.iter().map(|f| json!({
+                "name": f.name, "unit": f.unit, "lo": f.lo, "hi": f.hi,
+            })).collect::<Vec<_>>(),
+            "generations": generations,
+        },
+        "error": error,
+    })
+}
+
 impl JobRunner for FitRunner {
     fn run(
         &self,
@@ -186,6 +263,7 @@ impl JobRunner for FitRunner {
         let (problem, opts) = build_problem(&args)
             .map_err(|e| JobError::failed("invalid_problem", format!("{e:#}")))?;
         let (tx, rx) = mpsc::channel::<Value>();
+        let (problem_ref, opts_ref) = (&problem, &opts);
         let fit = std::thread::scope(|s| {
             let worker = s.spawn(move || {
                 let send = move |p: &collic_fit::optim::Progress<'_>| {
@@ -198,7 +276,7 @@ impl JobRunner for FitRunner {
                         "elapsed_s": p.elapsed_s,
                     }));
                 };
-                calibrate(&problem, &opts, Some(cancel), Some(&send))
+                calibrate(problem_ref, opts_ref, Some(cancel), Some(&send))
             });
             for v in rx {
                 progress(v);
@@ -210,6 +288,7 @@ impl JobRunner for FitRunner {
         if fit.cancelled {
             return Err(JobError::Cancelled);
         }
+        let curves = curves(&problem, &fit);
         let parameters: serde_json::Map<String, Value> = fit
             .fitted
             .iter()
@@ -234,6 +313,7 @@ impl JobRunner for FitRunner {
                 "wall_time": fit.wall_time,
                 "sim_dt": fit.sim_dt,
                 "search_dt": fit.search_dt,
+                "curves": curves,
             }),
         })
     }
