@@ -157,7 +157,8 @@ function chart(spec) {
     return wrap;
   }
   const ty = (v) => (spec.logY ? (v > 0 ? Math.log10(v) : NaN) : v);
-  const [x0, x1] = spec.xRange || extent(series.flatMap((s) => s.x));
+  let [x0, x1] = spec.xRange || extent(series.flatMap((s) => s.x));
+  if (!spec.xRange && series.some((s) => s.points)) { const pad = (x1 - x0) * 0.04; x0 -= pad; x1 += pad; }
   let [y0, y1] = spec.yRange ? spec.yRange.map(ty) : extent(series.flatMap((s) => s.y.map(ty)));
   if (!spec.yRange) { const pad = (y1 - y0) * 0.05; y0 -= pad; y1 += pad; }
   const px = (x) => L + ((x - x0) / (x1 - x0 || 1)) * (W - L - R);
@@ -167,7 +168,7 @@ function chart(spec) {
   const title = svgEl("text", { x: L, y: 18, "font-size": 13, "font-weight": 600 });
   title.textContent = spec.title;
   svg.append(title);
-  for (const v of niceTicks(x0, x1, 6)) {
+  for (const v of niceTicks(x0, x1, 6).filter((v) => !spec.integerX || Number.isInteger(v))) {
     const x = px(v);
     svg.append(svgEl("line", { x1: x, x2: x, y1: T, y2: H - B, stroke: "#eef1f4" }));
     const t = svgEl("text", { x, y: H - B + 14, "font-size": 10, "text-anchor": "middle", fill: "#5b6672" });
@@ -178,7 +179,7 @@ function chart(spec) {
     const y = T + (1 - (v - y0) / (y1 - y0 || 1)) * (H - T - B);
     svg.append(svgEl("line", { x1: L, x2: W - R, y1: y, y2: y, stroke: "#eef1f4" }));
     const t = svgEl("text", { x: L - 4, y: y + 3, "font-size": 10, "text-anchor": "end", fill: "#5b6672" });
-    t.textContent = spec.logY ? `1e${fmt(v, 2)}` : fmt(v, 3);
+    t.textContent = fmt(spec.logY ? Math.pow(10, v) : v, 3);
     svg.append(t);
   }
   const xl = svgEl("text", { x: (L + W - R) / 2, y: H - 8, "font-size": 11, "text-anchor": "middle" });
@@ -228,7 +229,7 @@ function progressOf(job) {
     else if (p.phase) pct = 85 + Math.min(1, (p.iteration || 0) / 30) * 14;
   } else pct = Math.min(99, p.phase === "pso" ? ((p.iteration || 0) / gens) * 85 : p.phase ? 90 : 0);
   pct = Math.round(pct);
-  const text = p.phase
+  const text = job.status === "succeeded" ? "done" : p.phase
     ? `${p.phase === "pso" ? "generation" : p.phase + " step"} ${p.iteration ?? "–"}${p.phase === "pso" ? " / " + gens : ""} · best cost ${fmt(p.best_cost)}`
     : job.status === "queued" ? "waiting for a worker" : "";
   return { pct, text };
@@ -426,7 +427,7 @@ async function pageCalibration(id) {
       : history.items.filter((h) => (h.entry || {}).phase === "pso" && Number.isFinite(h.best_cost)).map((h) => [h.iteration, h.best_cost]);
     const refine = history.items.filter((h) => (h.entry || {}).phase === "refine" && Number.isFinite(h.best_cost));
     const lastGen = pso.length ? Math.max(...pso.map((p) => p[0])) : 0;
-    figs.push(chart({ id: "convergence", title: "Best cost per generation", xlabel: "generation (PSO), then refinement step", ylabel: `best cost (${objective}, ${costUnit}, log scale)`, logY: true,
+    figs.push(chart({ id: "convergence", title: "Best cost per generation", xlabel: "generation (PSO), then refinement step", integerX: true, ylabel: `best cost (${objective}, ${costUnit}, log scale)`, logY: true,
       series: [{ name: "swarm (PSO)", x: pso.map((p) => p[0]), y: pso.map((p) => p[1]) }, { name: "refinement", x: refine.map((h, k) => lastGen + 1 + k), y: refine.map((h) => h.best_cost), color: COLORS[1] }] }));
     const gen = swarm.generations || [];
     (swarm.parameters || []).forEach((p, j) => {
@@ -437,7 +438,7 @@ async function pageCalibration(id) {
         if (vals.length) { lo.push(Math.min(...vals)); hi.push(Math.max(...vals)); mid.push(vals.reduce((a, b) => a + b, 0) / vals.length); }
       }
       const gx = gen.map((g) => g.generation);
-      figs.push(chart({ id: `swarm-${p.name}`, title: `Swarm spread: ${p.name}`, xlabel: "generation", ylabel: `${p.name} (${unitLabel(p.unit)})`, yRange: [p.lo, p.hi],
+      figs.push(chart({ id: `swarm-${p.name}`, title: `Swarm spread: ${p.name}`, xlabel: "generation", integerX: true, ylabel: `${p.name} (${unitLabel(p.unit)})`, yRange: [p.lo, p.hi],
         series: [{ name: "particles", x: xs, y: ys, points: true, radius: 2, opacity: 0.35, color: COLORS[j % COLORS.length] },
           { name: "min / max", x: gx, y: lo, color: "#888", width: 1 }, { name: "", noLegend: true, x: gx, y: hi, color: "#888", width: 1 },
           { name: "mean", x: gx, y: mid, color: "#111", width: 1.2 }] }));
@@ -466,7 +467,7 @@ async function pageCalibration(id) {
           el("div", { class: "table-wrap" }, el("table", { id: "ratings" },
             el("thead", {}, el("tr", {}, ["case", "channel", "points", "MSE", "RMSE", "ISO/TS 18571 (0–1)", "CORA (0–1)"].map((h, k) => el("th", { class: k >= 2 ? "num" : null }, h)))),
             el("tbody", {}, ratings.map((s) => el("tr", {},
-              el("td", {}, s.case), el("td", {}, `${s.column} (${s.unit})`), el("td", { class: "num" }, s.points),
+              el("td", { title: s.case }, String(s.case).split("/").pop()), el("td", {}, `${s.column} (${s.unit})`), el("td", { class: "num" }, s.points),
               el("td", { class: "num" }, `${fmt(s.mse)} ${s.unit}²`), el("td", { class: "num" }, `${fmt(s.rmse)} ${s.unit}`),
               el("td", { class: "num" }, fmt(s.iso18571, 3)), el("td", { class: "num" }, fmt(s.cora, 3)))))))));
   }
@@ -523,7 +524,7 @@ async function pageSubject(id) {
   const best = [...byController].map(([controller, sets]) => {
     const b = sets.filter((p) => Number.isFinite(p.cost)).sort((a, c) => a.cost - c.cost)[0] || sets[0];
     const r = Array.isArray(b.ratings) ? b.ratings[0] : null;
-    return el("tr", {}, el("td", {}, controller), el("td", { class: "num" }, sets.length), el("td", { class: "num" }, fmt(b.cost)),
+    return el("tr", {}, el("td", {}, controller), el("td", { class: "num" }, sets.length), el("td", { class: "num" }, `${fmt(b.cost)}${(b.provenance || {}).objective ? " (" + b.provenance.objective + (r && b.provenance.objective === "mse" ? ", " + r.unit + "²" : "") + ")" : ""}`),
       el("td", { class: "num" }, r ? `${fmt(r.rmse)} ${r.unit}` : "–"), el("td", { class: "num" }, r ? fmt(r.iso18571, 3) : "–"), el("td", { class: "num" }, r ? fmt(r.cora, 3) : "–"));
   });
   main.replaceChildren(el("p", {}, el("a", { href: "#/subjects" }, "← all subjects")), el("h1", {}, `Subject ${s.id}`),
@@ -621,7 +622,7 @@ async function pageClusters() {
         series.push({ name: "", noLegend: true, x: [c.centroid[sx.value]], y: [c.centroid[sy.value]], points: true, radius: 7, opacity: 0.3, color: COLORS[c.index % COLORS.length] });
       }
       plotBox.replaceChildren(chart({ id: "cluster-scatter", title: `Parameter sets by cluster (large discs: centroids)`, xlabel: `${sx.value} (${unitOf(sx.value)})`, ylabel: `${sy.value} (${unitOf(sy.value)})`, series }),
-        chart({ id: "k-scores", title: "Silhouette by number of clusters", xlabel: "k (clusters)", ylabel: "mean silhouette (−1 … 1)", series: [{ name: "silhouette", x: (res.k_scores || []).map((s) => s.k), y: (res.k_scores || []).map((s) => s.silhouette) }, { name: "", noLegend: true, points: true, radius: 3.5, x: (res.k_scores || []).map((s) => s.k), y: (res.k_scores || []).map((s) => s.silhouette) }] }));
+        chart({ id: "k-scores", title: "Silhouette by number of clusters", xlabel: "k (clusters)", ylabel: "mean silhouette (−1 … 1)", integerX: true, series: [{ name: "silhouette", color: COLORS[0], x: (res.k_scores || []).map((s) => s.k), y: (res.k_scores || []).map((s) => s.silhouette) }, { name: "", noLegend: true, points: true, radius: 3.5, color: COLORS[0], x: (res.k_scores || []).map((s) => s.k), y: (res.k_scores || []).map((s) => s.silhouette) }] }));
     };
     sx.addEventListener("change", draw);
     sy.addEventListener("change", draw);

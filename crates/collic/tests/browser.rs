@@ -103,7 +103,10 @@ fn http(addr: &str, method: &str, path: &str, body: Option<&Value>) -> HttpRespo
     let mut buf = [0u8; 65536];
     let (split, headers, status) = loop {
         let n = s.read(&mut buf).expect("read response");
-        assert!(n > 0, "{method} {path}: connection closed before the headers");
+        assert!(
+            n > 0,
+            "{method} {path}: connection closed before the headers"
+        );
         raw.extend_from_slice(&buf[..n]);
         if let Some(split) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
             let head = String::from_utf8_lossy(&raw[..split]).into_owned();
@@ -153,8 +156,8 @@ fn http(addr: &str, method: &str, path: &str, body: Option<&Value>) -> HttpRespo
         let mut i = 0;
         while let Some(nl) = rest[i..].windows(2).position(|w| w == b"\r\n") {
             let len = String::from_utf8_lossy(&rest[i..i + nl]);
-            let n = usize::from_str_radix(len.split(';').next().unwrap_or("0").trim(), 16)
-                .unwrap_or(0);
+            let n =
+                usize::from_str_radix(len.split(';').next().unwrap_or("0").trim(), 16).unwrap_or(0);
             i += nl + 2;
             if n == 0 || i + n > rest.len() {
                 break;
@@ -367,7 +370,11 @@ impl Browser {
     }
 
     fn resize(&self, w: u32, h: u32) {
-        self.cmd("POST", "/window/rect", Some(json!({"width": w, "height": h})));
+        self.cmd(
+            "POST",
+            "/window/rect",
+            Some(json!({"width": w, "height": h})),
+        );
     }
 
     fn js(&self, script: &str) -> Value {
@@ -409,7 +416,9 @@ impl Browser {
     fn wait_for(&self, what: &str, expr: &str, timeout: Duration) -> Value {
         let t0 = Instant::now();
         loop {
-            let v = self.js(&format!("try {{ return ({expr}); }} catch (e) {{ return null; }}"));
+            let v = self.js(&format!(
+                "try {{ return ({expr}); }} catch (e) {{ return null; }}"
+            ));
             let truthy = !(v.is_null()
                 || v == false
                 || v == 0
@@ -419,7 +428,8 @@ impl Browser {
                 return v;
             }
             if t0.elapsed() > timeout {
-                let text = self.js("return document.getElementById('main').innerText.slice(0, 2000)");
+                let text =
+                    self.js("return document.getElementById('main').innerText.slice(0, 2000)");
                 panic!("timed out after {timeout:?} waiting for {what} ({expr}); page: {text}");
             }
             std::thread::sleep(Duration::from_millis(150));
@@ -507,6 +517,100 @@ fn assert_fits_narrow_window(b: &Browser, page: &str) {
     );
 }
 
+/// The Clusters page, once it is open: run a clustering of the stored PD
+/// sets (k = auto), check the scatter, the table and k, switch the y axis,
+/// and download both fleet exports (25 occupants) through the buttons.
+/// Screenshots `{screenshot}.png`, `-scatter.png`, `-table.png`.
+fn clusters_flow(b: &Browser, dir: &Path, screenshot: &str) {
+    b.wait_for(
+        "the clustering form",
+        "document.querySelector('#cluster-form select[name=controller] option[value=pd]')",
+        Duration::from_secs(15),
+    );
+    b.js("document.querySelector('#cluster-form select[name=controller]').value = 'pd'; return true;");
+    b.click("#run-clustering");
+    let rows = b.wait_for(
+        "the cluster table",
+        "document.querySelectorAll('#cluster-table tbody tr').length",
+        Duration::from_secs(30),
+    );
+    assert!(rows.as_u64().unwrap_or(0) >= 2, "{rows} clusters");
+    let k = b
+        .js("return document.getElementById('cluster-k').textContent")
+        .as_str()
+        .map(str::to_string);
+    assert_eq!(
+        k.as_deref(),
+        Some("3"),
+        "three well separated groups give k = 3"
+    );
+    let dots = b
+        .js("return document.querySelectorAll('[data-plot=cluster-scatter] g[data-series] circle').length")
+        .as_u64()
+        .unwrap_or(0);
+    assert!(dots >= 12, "scatter shows {dots} points for 12 sets");
+    // Another pair of parameters redraws the scatter.
+    b.js("const s = document.getElementById('scatter-y'); s.value = 'tau'; s.dispatchEvent(new Event('change')); return true;");
+    let ylabel = b.js("return [...document.querySelectorAll('[data-plot=cluster-scatter] text')].map(t => t.textContent).join('|')");
+    assert!(
+        ylabel.as_str().unwrap_or_default().contains("tau (s)"),
+        "{ylabel}"
+    );
+    b.screenshot(&format!("{screenshot}.png"));
+    b.js("document.querySelector('[data-plot=cluster-scatter]').scrollIntoView(); return true;");
+    b.screenshot(&format!("{screenshot}-scatter.png"));
+    b.js("document.getElementById('cluster-table').scrollIntoView(); return true;");
+    b.screenshot(&format!("{screenshot}-table.png"));
+    // Exports: the buttons download the fleet files.
+    b.type_into("#fleet-size", "25");
+    for (format, check) in [("csv", "occupant,cluster,"), ("json", "collic-fleet/1")] {
+        b.click(&format!("#export-{format}"));
+        let status = b.wait_for(
+            "the export to download",
+            "document.getElementById('export-status').dataset.file",
+            Duration::from_secs(20),
+        );
+        let name = format!("fleet-pd.{format}");
+        assert_eq!(status.as_str(), Some(name.as_str()));
+        let file = dir.join("downloads").join(&name);
+        let t0 = Instant::now();
+        while !file.exists() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(15),
+                "{} was not downloaded",
+                file.display()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        // The download may still be being written: wait until it parses.
+        let t0 = Instant::now();
+        let text = loop {
+            let t = std::fs::read_to_string(&file).unwrap_or_default();
+            let complete = match format {
+                "json" => serde_json::from_str::<Value>(&t).is_ok(),
+                _ => t.lines().count() > 25,
+            };
+            if complete || t0.elapsed() > Duration::from_secs(10) {
+                break t;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        assert!(
+            text.contains(check),
+            "{name}: {}",
+            text.chars().take(300).collect::<String>()
+        );
+        if format == "csv" {
+            assert_eq!(text.lines().count(), 26, "header + 25 occupants");
+            assert!(text.lines().next().unwrap_or_default().contains("k_p"));
+        } else {
+            let v: Value = serde_json::from_str(&text).expect("fleet JSON");
+            assert_eq!(v["fleet"].as_array().map(Vec::len), Some(25));
+        }
+        b.js("delete document.getElementById('export-status').dataset.file; return true;");
+    }
+}
+
 // ---------------------------------------------------------------- tests
 
 #[test]
@@ -549,7 +653,10 @@ fn dashboard_calibration_in_a_real_browser() {
     // The dashboard's own responses: types and caching.
     let index = http(&service.addr, "GET", "/", None);
     assert_eq!(index.status, 200);
-    assert_eq!(index.header("content-type"), Some("text/html; charset=utf-8"));
+    assert_eq!(
+        index.header("content-type"),
+        Some("text/html; charset=utf-8")
+    );
     assert_eq!(index.header("cache-control"), Some("no-cache"));
     let js = http(&service.addr, "GET", "/assets/app.js", None);
     assert_eq!(js.status, 200);
@@ -572,8 +679,8 @@ fn dashboard_calibration_in_a_real_browser() {
           f.refine.checked = false; return true;");
     b.type_into("#new-calibration input[name=start_s]", "1.2");
     b.type_into("#new-calibration input[name=end_s]", "2.2");
-    b.type_into("#new-calibration input[name=swarm_size]", "8");
-    b.type_into("#new-calibration input[name=generations]", "5");
+    b.type_into("#new-calibration input[name=swarm_size]", "6");
+    b.type_into("#new-calibration input[name=generations]", "4");
     b.type_into("#new-calibration input[name=seed]", "4");
     let trace_path = trace.canonicalize().expect("trace path");
     let file_input = b.find("#new-calibration input[name=trace]");
@@ -653,19 +760,35 @@ fn dashboard_calibration_in_a_real_browser() {
             ))
             .as_u64()
             .unwrap_or(0);
-        assert!(dots >= 8 * 2, "swarm plot of {p} has {dots} particles drawn");
+        assert!(
+            dots >= 8 * 2,
+            "swarm plot of {p} has {dots} particles drawn"
+        );
     }
     let fitted = b
         .js("return [...document.querySelectorAll('#fitted tbody tr')].map(r => r.cells[0].textContent)");
-    assert_eq!(fitted, json!(["k_p", "k_d", "tau"]), "fitted-parameter table");
+    assert_eq!(
+        fitted,
+        json!(["k_p", "k_d", "tau"]),
+        "fitted-parameter table"
+    );
     let ratings = b
         .js("return document.querySelectorAll('#ratings tbody tr').length")
         .as_u64();
     assert_eq!(ratings, Some(1), "ratings table rows");
     let axis_labels = b.js("return [...document.querySelectorAll('#plots svg text')].map(t => t.textContent).join('|')");
     let labels = axis_labels.as_str().unwrap_or_default();
-    for unit in ["time (s)", "(mm)", "mean activation (1 = fully active)", "k_p (1)", "tau (s)"] {
-        assert!(labels.contains(unit), "no axis label with {unit:?} in {labels}");
+    for unit in [
+        "time (s)",
+        "(mm)",
+        "mean activation (1 = fully active)",
+        "k_p (1)",
+        "tau (s)",
+    ] {
+        assert!(
+            labels.contains(unit),
+            "no axis label with {unit:?} in {labels}"
+        );
     }
     b.screenshot("calibration-detail.png");
     b.js("document.getElementById('plots').scrollIntoView(); return true;");
@@ -735,7 +858,7 @@ fn dashboard_clusters_in_a_real_browser() {
     let probe = http(&service.addr, "GET", "/clusters", None);
     assert_ne!(
         probe.status, 404,
-        "GET /clusters answered 404: this build has no clusters API (the `clusters` branch, \
+        "GET /clusters answered 404: this build has no clusters API (branch `cluster`, \
          contract in api-clusters.md, is not merged yet). This test passes once it is merged: \
          cargo test -p collic --test browser dashboard_clusters_in_a_real_browser"
     );
@@ -762,85 +885,7 @@ fn dashboard_clusters_in_a_real_browser() {
     }
     let b = Browser::start(&chromium, &driver, &dir);
     b.goto(&format!("{base}/#/clusters"));
-    b.wait_for(
-        "the clustering form",
-        "document.querySelector('#cluster-form select[name=controller] option[value=pd]')",
-        Duration::from_secs(15),
-    );
-    b.js("document.querySelector('#cluster-form select[name=controller]').value = 'pd'; return true;");
-    b.click("#run-clustering");
-    let rows = b.wait_for(
-        "the cluster table",
-        "document.querySelectorAll('#cluster-table tbody tr').length",
-        Duration::from_secs(30),
-    );
-    assert!(rows.as_u64().unwrap_or(0) >= 2, "{rows} clusters");
-    let k = b
-        .js("return document.getElementById('cluster-k').textContent")
-        .as_str()
-        .map(str::to_string);
-    assert_eq!(
-        k.as_deref(),
-        Some("3"),
-        "three well separated groups give k = 3"
-    );
-    let dots = b
-        .js("return document.querySelectorAll('[data-plot=cluster-scatter] g[data-series] circle').length")
-        .as_u64()
-        .unwrap_or(0);
-    assert!(dots >= 12, "scatter shows {dots} points for 12 sets");
-    // Another pair of parameters redraws the scatter.
-    b.js("const s = document.getElementById('scatter-y'); s.value = 'tau'; s.dispatchEvent(new Event('change')); return true;");
-    let ylabel = b.js("return [...document.querySelectorAll('[data-plot=cluster-scatter] text')].map(t => t.textContent).join('|')");
-    assert!(
-        ylabel.as_str().unwrap_or_default().contains("tau (s)"),
-        "{ylabel}"
-    );
-    b.screenshot("clusters.png");
-    // Exports: the buttons download the fleet files.
-    b.type_into("#fleet-size", "25");
-    for (format, check) in [("csv", "occupant,cluster,"), ("json", "collic-fleet/1")] {
-        b.click(&format!("#export-{format}"));
-        let status = b.wait_for(
-            "the export to download",
-            "document.getElementById('export-status').dataset.file",
-            Duration::from_secs(20),
-        );
-        let name = format!("fleet-pd.{format}");
-        assert_eq!(status.as_str(), Some(name.as_str()));
-        let file = dir.join("downloads").join(&name);
-        let t0 = Instant::now();
-        while !file.exists() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(15),
-                "{} was not downloaded",
-                file.display()
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        // The download may still be being written: wait until it parses.
-        let t0 = Instant::now();
-        let text = loop {
-            let t = std::fs::read_to_string(&file).unwrap_or_default();
-            let complete = match format {
-                "json" => serde_json::from_str::<Value>(&t).is_ok(),
-                _ => t.lines().count() > 25,
-            };
-            if complete || t0.elapsed() > Duration::from_secs(10) {
-                break t;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        };
-        assert!(text.contains(check), "{name}: {}", &text[..text.len().min(300)]);
-        if format == "csv" {
-            assert_eq!(text.lines().count(), 26, "header + 25 occupants");
-            assert!(text.lines().next().unwrap_or_default().contains("k_p"));
-        } else {
-            let v: Value = serde_json::from_str(&text).expect("fleet JSON");
-            assert_eq!(v["fleet"].as_array().map(Vec::len), Some(25));
-        }
-        b.js("delete document.getElementById('export-status').dataset.file; return true;");
-    }
+    clusters_flow(&b, &dir, "clusters");
     let url = b
         .js("return document.getElementById('export-csv').dataset.url")
         .as_str()
@@ -848,7 +893,10 @@ fn dashboard_clusters_in_a_real_browser() {
         .to_string();
     let r = http(&service.addr, "GET", &url, None);
     assert_eq!(r.status, 200, "{url}: {}", r.text());
-    assert!(r.header("content-type").unwrap_or("").starts_with("text/csv"));
+    assert!(r
+        .header("content-type")
+        .unwrap_or("")
+        .starts_with("text/csv"));
     assert!(r
         .header("content-disposition")
         .unwrap_or("")
@@ -861,4 +909,160 @@ fn dashboard_clusters_in_a_real_browser() {
         "dashboard_clusters_in_a_real_browser: {:.1} s",
         t_start.elapsed().as_secs_f64()
     );
+}
+
+/// A ClusterRun shaped exactly like the contract in api-clusters.md: three
+/// groups of four PD sets.
+fn contract_cluster_run() -> Value {
+    let params = [
+        ("k_p", "1", 0.0, 5.0),
+        ("k_d", "s", 0.0, 2.0),
+        ("tau", "s", 0.0, 0.3),
+    ];
+    let centres = [[0.30, 0.05, 0.10], [0.45, 0.10, 0.14], [0.60, 0.20, 0.18]];
+    let mut points = vec![];
+    let mut clusters = vec![];
+    for (c, centre) in centres.iter().enumerate() {
+        let mut members = vec![];
+        for i in 0..4 {
+            let d = (i as f64 - 1.5) * 0.01;
+            let id = format!("00000000-0000-4000-8000-0000000000{c}{i}");
+            members.push(json!(id));
+            points.push(json!({
+                "pset_id": id, "subject_id": format!("cl-{c}-{i}"), "cluster": c,
+                "values": {"k_p": centre[0] + d, "k_d": centre[1] + d * 0.5, "tau": centre[2] + d * 0.2},
+            }));
+        }
+        let mut centroid = serde_json::Map::new();
+        let mut fuzzy = serde_json::Map::new();
+        let mut spread = serde_json::Map::new();
+        for (j, (name, ..)) in params.iter().enumerate() {
+            let m = centre[j];
+            centroid.insert(name.to_string(), json!(m));
+            fuzzy.insert(
+                name.to_string(),
+                json!({
+                    "min": m - 0.015, "mode": m, "max": m + 0.015,
+                    "alpha_cuts": [
+                        {"alpha": 0.0, "lo": m - 0.015, "hi": m + 0.015},
+                        {"alpha": 0.5, "lo": m - 0.0075, "hi": m + 0.0075},
+                        {"alpha": 1.0, "lo": m, "hi": m},
+                    ],
+                }),
+            );
+            spread.insert(
+                name.to_string(),
+                json!({
+                    "std": 0.01, "min": m - 0.015, "max": m + 0.015, "p05": m - 0.014,
+                    "p25": m - 0.007, "p50": m, "p75": m + 0.007, "p95": m + 0.014,
+                }),
+            );
+        }
+        clusters.push(json!({
+            "index": c, "size": 4, "members": members, "centroid": centroid,
+            "spread": spread, "fuzzy": fuzzy, "silhouette": 0.8,
+        }));
+    }
+    json!({
+        "id": "11111111-2222-4333-8444-555555555555",
+        "created_at": "2026-12-14T04:00:00.000Z",
+        "config": {},
+        "result": {
+            "schema": "collic-clusters/1", "controller": "pd", "model_id": "hyoid-1.2",
+            "model_version": "1.2", "normalise": "bounds", "method": "kmeans", "seed": 1,
+            "n_sets": 12,
+            "parameters": params.iter().map(|(n, u, lo, hi)| json!({"name": n, "unit": u, "lo": lo, "hi": hi})).collect::<Vec<_>>(),
+            "k": 3, "silhouette": 0.8,
+            "k_scores": [{"k": 2, "silhouette": 0.6}, {"k": 3, "silhouette": 0.8}, {"k": 4, "silhouette": 0.5}],
+            "clusters": clusters, "outliers": [], "points": points,
+        },
+    })
+}
+
+/// Replaces `fetch` for `/clusters...` in the page with the contract's
+/// responses built from `arguments[0]` (a ClusterRun); other URLs go to the server.
+const CLUSTERS_STUB: &str = r#"
+const fx = arguments[0];
+const real = window.fetch.bind(window);
+const runs = [];
+const reply = (status, body, headers) => new Response(typeof body === "string" ? body : JSON.stringify(body),
+  { status, headers: Object.assign({ "content-type": "application/json" }, headers || {}) });
+window.fetch = async (input, init) => {
+  const url = new URL(typeof input === "string" ? input : input.url, location.href);
+  const method = (init && init.method) || "GET";
+  if (url.pathname === "/clusters" && method === "POST") {
+    const run = JSON.parse(JSON.stringify(fx));
+    run.config = JSON.parse(init.body);
+    window.__clusterRequest = run.config;
+    runs.unshift(run);
+    return reply(201, run, { location: "/clusters/" + run.id });
+  }
+  if (url.pathname === "/clusters") {
+    const items = runs.map((r) => { const c = JSON.parse(JSON.stringify(r)); delete c.result.points; return c; });
+    return reply(200, { items, total: items.length, limit: 50, offset: 0 });
+  }
+  if (url.pathname === "/clusters/export") {
+    const n = Number(url.searchParams.get("fleet_size"));
+    const format = url.searchParams.get("format");
+    const fleet = Array.from({ length: n }, (_, i) => ({ occupant: i + 1, cluster: i % 3, values: fx.result.clusters[i % 3].centroid }));
+    if (format === "csv") {
+      const rows = fleet.map((o) => [o.occupant, o.cluster, o.values.k_p, o.values.k_d, o.values.tau].join(","));
+      return reply(200, ["occupant,cluster,k_p[1],k_d[s],tau[s]", ...rows].join("\n") + "\n",
+        { "content-type": "text/csv; charset=utf-8", "content-disposition": 'attachment; filename="fleet-pd.csv"' });
+    }
+    const doc = Object.assign({}, fx.result, { schema: "collic-fleet/1", fleet });
+    delete doc.points;
+    return reply(200, doc, { "content-disposition": 'attachment; filename="fleet-pd.json"' });
+  }
+  if (url.pathname.startsWith("/clusters/")) {
+    return reply(200, runs.find((r) => "/clusters/" + r.id === url.pathname) || fx);
+  }
+  return real(input, init);
+};
+return true;
+"#;
+
+/// The Clusters page against the agreed contract's shapes (api-clusters.md),
+/// with `fetch` for `/clusters...` answered in the page from a fixture: checks
+/// the page's request, its rendering and the downloads without the clusters
+/// API. The end-to-end check is `dashboard_clusters_in_a_real_browser`.
+#[test]
+fn clusters_page_renders_the_contract_shapes() {
+    let Some((chromium, driver)) = browser_tools("clusters_page_renders_the_contract_shapes")
+    else {
+        return;
+    };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = temp_dir("clusters-contract");
+    let service = start_service(&dir);
+    let base = format!("http://{}", service.addr);
+    let b = Browser::start(&chromium, &driver, &dir);
+    b.goto(&format!("{base}/#/subjects"));
+    b.wait_for(
+        "the subjects page",
+        "document.querySelector('main h1')?.textContent === 'Subjects'",
+        Duration::from_secs(15),
+    );
+    b.cmd(
+        "POST",
+        "/execute/sync",
+        Some(json!({"script": CLUSTERS_STUB, "args": [contract_cluster_run()]})),
+    );
+    b.js("location.hash = '#/clusters'; return true;");
+    clusters_flow(&b, &dir, "clusters-contract");
+    let request = b.js("return window.__clusterRequest");
+    assert_eq!(request["controller"], "pd", "{request}");
+    assert_eq!(request["k"], "auto", "{request}");
+    assert_eq!(request["method"], "kmeans", "{request}");
+    assert_eq!(request["normalise"], "bounds", "{request}");
+    let fuzzy = b
+        .js("return document.querySelector('#cluster-table tbody tr').cells[3].textContent")
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert!(
+        fuzzy.contains("0.285 / 0.3 / 0.315") && fuzzy.contains("α 0.5"),
+        "fuzzy k_p of cluster 0: {fuzzy}"
+    );
+    assert_no_console_errors(&b, "the clusters page (contract fixture)");
 }
