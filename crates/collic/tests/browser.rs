@@ -260,11 +260,19 @@ struct Service {
 }
 
 fn start_service(dir: &Path) -> Service {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
-        .current_dir(root())
+    start_service_with_token(dir, None)
+}
+
+fn start_service_with_token(dir: &Path, token: Option<&str>) -> Service {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_collic"));
+    cmd.current_dir(root())
         .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--db"])
         .arg(dir.join("collic.db"))
-        .env_remove("COLLIC_TOKEN")
+        .env_remove("COLLIC_TOKEN");
+    if let Some(t) = token {
+        cmd.env("COLLIC_TOKEN", t);
+    }
+    let mut child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -1065,4 +1073,101 @@ fn clusters_page_renders_the_contract_shapes() {
         "fuzzy k_p of cluster 0: {fuzzy}"
     );
     assert_no_console_errors(&b, "the clusters page (contract fixture)");
+}
+
+/// With `COLLIC_TOKEN` set: a submission without the token is refused with a
+/// message pointing at the token field; with the token entered in the header
+/// it is accepted, and the table's cancel button cancels the running job.
+#[test]
+fn dashboard_token_and_cancel_in_a_real_browser() {
+    let Some((chromium, driver)) = browser_tools("dashboard_token_and_cancel_in_a_real_browser")
+    else {
+        return;
+    };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = temp_dir("token");
+    let trace = dir.join("token.csv");
+    let st = Command::new(env!("CARGO_BIN_EXE_collic"))
+        .current_dir(root())
+        .args([
+            "synth",
+            "--scenario",
+            "dil-braking",
+            "--controller",
+            "pd",
+            "-o",
+        ])
+        .arg(&trace)
+        .status()
+        .expect("run collic synth");
+    assert!(st.success(), "collic synth failed");
+    let service = start_service_with_token(&dir, Some("browser-s3cret"));
+    let b = Browser::start(&chromium, &driver, &dir);
+    b.goto(&format!("http://{}/#/calibrations", service.addr));
+    b.wait_for(
+        "the new-calibration form",
+        "document.querySelector('#new-calibration select[name=controller] option[value=pd]')",
+        Duration::from_secs(15),
+    );
+    b.type_into("#new-calibration input[name=subject]", "token-S01");
+    b.js("const f = document.getElementById('new-calibration'); f.controller.value = 'pd'; return true;");
+    b.type_into("#new-calibration input[name=generations]", "200");
+    let input = b.find("#new-calibration input[name=trace]");
+    b.cmd(
+        "POST",
+        &format!("/element/{input}/value"),
+        Some(json!({"text": trace.canonicalize().expect("trace").display().to_string()})),
+    );
+    b.click("#submit-calibration");
+    let refused = b.wait_for(
+        "the refusal without a token",
+        "document.querySelector('#flash.bad')?.textContent",
+        Duration::from_secs(15),
+    );
+    assert!(
+        refused.as_str().unwrap_or_default().contains("token"),
+        "{refused}"
+    );
+    let jobs = http(&service.addr, "GET", "/calibrations", None).json();
+    assert_eq!(jobs["total"], 0, "nothing submitted without the token");
+    // Enter the token (Tab leaves the field: the change event stores it).
+    b.type_into("#token", "browser-s3cret\u{E004}");
+    let stored = b.js("return sessionStorage.getItem('collic-token')");
+    assert_eq!(stored, json!("browser-s3cret"));
+    b.click("#submit-calibration");
+    let id = b
+        .wait_for(
+            "the accepted job in the table",
+            "document.querySelector('#jobs tbody tr[data-id]')?.dataset.id",
+            Duration::from_secs(15),
+        )
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    b.wait_for(
+        "the cancel button of the job",
+        &format!("document.querySelector(\"#jobs tr[data-id='{id}'] button.cancel\")"),
+        Duration::from_secs(15),
+    );
+    b.click(&format!("#jobs tr[data-id='{id}'] button.cancel"));
+    b.wait_for(
+        "the job to be cancelled",
+        &format!(
+            "document.querySelector(\"#jobs tr[data-id='{id}']\")?.dataset.status === 'cancelled'"
+        ),
+        Duration::from_secs(30),
+    );
+    b.screenshot("token-cancelled.png");
+    let job = http(&service.addr, "GET", &format!("/calibrations/{id}"), None).json();
+    assert_eq!(job["status"], "cancelled", "{job}");
+    // The refused POST logged a 401 in the console; nothing else may have.
+    let errors: Vec<String> = b
+        .console_errors()
+        .into_iter()
+        .filter(|e| !e.contains("401"))
+        .collect();
+    assert!(errors.is_empty(), "console errors: {errors:#?}");
+    drop(b);
+    drop(service);
+    std::fs::remove_dir_all(&dir).ok();
 }
