@@ -609,13 +609,15 @@ async function pageClusters() {
     const plotBox = el("div", { class: "plots" });
     const draw = () => {
       const groups = new Map();
+      const outliers = new Set(res.outliers || []);
       for (const pt of res.points || []) {
-        const c = pt.cluster === null || pt.cluster === undefined || pt.cluster < 0 ? "outlier" : pt.cluster;
+        // Outliers stay members of their cluster (contract): drawn grey on top.
+        const c = outliers.has(pt.pset_id) || pt.cluster === null || pt.cluster === undefined || pt.cluster < 0 ? "outlier" : pt.cluster;
         if (!groups.has(c)) groups.set(c, { x: [], y: [], labels: [] });
         const g = groups.get(c);
         g.x.push(pt.values[sx.value]); g.y.push(pt.values[sy.value]); g.labels.push(`${pt.subject_id || ""} ${pt.pset_id}`);
       }
-      const series = [...groups].sort((a, b) => String(a[0]).localeCompare(String(b[0]), undefined, { numeric: true })).map(([c, g]) => ({
+      const series = [...groups].sort((a, b) => (a[0] === "outlier") - (b[0] === "outlier") || String(a[0]).localeCompare(String(b[0]), undefined, { numeric: true })).map(([c, g]) => ({
         name: c === "outlier" ? "outliers" : `cluster ${c}`, x: g.x, y: g.y, labels: g.labels, points: true, radius: 4, opacity: 0.85,
         color: c === "outlier" ? "#999" : COLORS[Number(c) % COLORS.length] }));
       for (const c of res.clusters) {
@@ -652,7 +654,8 @@ async function pageClusters() {
         el("dl", { class: "kv" }, el("dt", {}, "run"), el("dd", {}, el("code", {}, run.id)), el("dt", {}, "controller"), el("dd", {}, res.controller),
           el("dt", {}, "model"), el("dd", {}, `${res.model_id || "–"} ${res.model_version || ""}`), el("dt", {}, "method / normalise"), el("dd", {}, `${res.method} / ${res.normalise}`),
           el("dt", {}, "parameter sets"), el("dd", {}, String(res.n_sets)), el("dt", {}, "clusters k"), el("dd", { id: "cluster-k" }, String(res.k)),
-          el("dt", {}, "silhouette (−1 … 1)"), el("dd", {}, fmt(res.silhouette, 3)), el("dt", {}, "outliers"), el("dd", {}, String((res.outliers || []).length))),
+          el("dt", {}, "silhouette (−1 … 1)"), el("dd", {}, fmt(res.silhouette, 3)), el("dt", {}, "outliers (kept in their cluster)"), el("dd", {}, String((res.outliers || []).length)),
+          el("dt", {}, "skipped sets (lacking a parameter)"), el("dd", {}, String(((run.config || {}).skipped_sets || []).length))),
         el("div", { class: "filters" }, el("label", {}, "x axis", sx), el("label", {}, "y axis", sy))),
       plotBox,
       el("section", {}, el("h2", {}, "Clusters (fuzzy numbers: min / mode / max, hover for α-cuts)"),

@@ -739,6 +739,17 @@ fn dashboard_calibration_in_a_real_browser() {
         std::thread::sleep(Duration::from_millis(200));
     }
     println!("progress bar went through {seen:?}");
+    let job = http(&service.addr, "GET", &format!("/calibrations/{id}"), None);
+    let curves = &job.json()["result"]["provenance"]["curves"];
+    assert_eq!(
+        curves["schema"], "collic-curves/1",
+        "the runner's plot series"
+    );
+    println!(
+        "GET /calibrations/{{id}}: {} bytes ({} of them curves)",
+        job.body.len(),
+        curves.to_string().len()
+    );
     b.screenshot("calibrations.png");
 
     // Detail page: every plot drawn with data.
