@@ -24,6 +24,7 @@ security:
 tags:
   - name: calibrations
   - name: data
+  - name: clusters
   - name: catalog
   - name: operations
 paths:
@@ -243,6 +244,115 @@ paths:
           content:
             application/json:
               schema: {$ref: '#/components/schemas/ParameterSet'}
+        '404': {$ref: '#/components/responses/Problem'}
+        default: {$ref: '#/components/responses/Problem'}
+  /clusters:
+    post:
+      tags: [clusters]
+      operationId: createClusterRun
+      summary: Cluster the stored parameter sets of a controller and store the run
+      description: |
+        Normalises every parameter (by the controller's bounds or z-score), clusters
+        with seeded k-means++ (or a diagonal Gaussian mixture), choosing k by mean
+        silhouette over k_min..k_max unless k is given. Input sets are sorted by id
+        first, so the result does not depend on their order; the same sets, settings
+        and seed give the same result. Sets lacking one of the controller's
+        parameters are skipped (listed in config.skipped_sets).
+      security:
+        - bearer: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: '#/components/schemas/ClusterRequest'}
+      responses:
+        '201':
+          description: Clustered and stored.
+          headers:
+            Location:
+              schema: {type: string}
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/ClusterRun'}
+        '400': {$ref: '#/components/responses/Problem'}
+        '401': {$ref: '#/components/responses/Problem'}
+        '413': {$ref: '#/components/responses/Problem'}
+        '415': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+        default: {$ref: '#/components/responses/Problem'}
+    get:
+      tags: [clusters]
+      operationId: listClusterRuns
+      summary: Stored cluster runs, newest first (results without points)
+      parameters:
+        - {name: controller, in: query, schema: {type: string}}
+        - {$ref: '#/components/parameters/Limit'}
+        - {$ref: '#/components/parameters/Offset'}
+      responses:
+        '200':
+          description: One page.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/ClusterRunPage'}
+        '400': {$ref: '#/components/responses/Problem'}
+        default: {$ref: '#/components/responses/Problem'}
+  /clusters/export:
+    get:
+      tags: [clusters]
+      operationId: exportFleet
+      summary: Sample a fleet of occupant parameter sets from a clustering (JSON or CSV)
+      description: |
+        Clusters like POST /clusters (settings as query parameters, nothing stored),
+        or reads a stored run (cluster_run). Each occupant's cluster is drawn in
+        proportion to cluster size; each parameter is drawn from the cluster's
+        triangular fuzzy number (min, mode, max) and clamped into the controller
+        bounds. `seed` seeds both the clustering and the sampling. CSV: header
+        `occupant,cluster,<name>[<unit>],...`, one row per occupant.
+      parameters:
+        - {name: controller, in: query, schema: {type: string}, description: Required unless cluster_run is given.}
+        - {name: k, in: query, schema: {type: string, default: auto}, description: '"auto" or an integer'}
+        - {name: k_min, in: query, schema: {type: integer, default: 2}}
+        - {name: k_max, in: query, schema: {type: integer, default: 8}}
+        - {name: method, in: query, schema: {type: string, enum: [kmeans, gmm], default: kmeans}}
+        - {name: normalise, in: query, schema: {type: string, enum: [bounds, zscore], default: bounds}}
+        - {name: seed, in: query, schema: {type: integer, minimum: 0, default: 1}}
+        - {name: format, in: query, schema: {type: string, enum: [json, csv], default: json}}
+        - {name: fleet_size, in: query, schema: {type: integer, minimum: 1, maximum: 100000, default: 100}}
+        - {name: cluster_run, in: query, schema: {type: string}, description: Export a stored run instead of clustering again.}
+        - {name: scenario, in: query, schema: {type: string}}
+        - {name: model, in: query, schema: {type: string}}
+        - {name: tag, in: query, schema: {type: string}}
+        - {name: max_cost, in: query, schema: {type: number}}
+        - {name: since, in: query, schema: {type: string, format: date-time}}
+        - {name: until, in: query, schema: {type: string, format: date-time}}
+      responses:
+        '200':
+          description: 'The fleet; Content-Disposition: attachment; filename="fleet-<controller>.json|csv".'
+          headers:
+            Content-Disposition:
+              schema: {type: string}
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/FleetExport'}
+            text/csv:
+              schema: {type: string}
+        '400': {$ref: '#/components/responses/Problem'}
+        '404': {$ref: '#/components/responses/Problem'}
+        '422': {$ref: '#/components/responses/Problem'}
+        default: {$ref: '#/components/responses/Problem'}
+  /clusters/{id}:
+    get:
+      tags: [clusters]
+      operationId: getClusterRun
+      summary: A stored cluster run with its points
+      parameters:
+        - {$ref: '#/components/parameters/Id'}
+      responses:
+        '200':
+          description: The run.
+          content:
+            application/json:
+              schema: {$ref: '#/components/schemas/ClusterRun'}
         '404': {$ref: '#/components/responses/Problem'}
         default: {$ref: '#/components/responses/Problem'}
   /models:
@@ -695,6 +805,222 @@ components:
     SimulationResult:
       type: object
       description: 'Runner-defined; typically {channels: {name: [values]}} with unit-suffixed names.'
+    ClusterRequest:
+      type: object
+      required: [controller]
+      additionalProperties: false
+      properties:
+        controller: {type: string}
+        k:
+          oneOf:
+            - {type: string, enum: [auto]}
+            - {type: integer, minimum: 1}
+        k_min: {type: integer, minimum: 2, default: 2}
+        k_max: {type: integer, minimum: 2, maximum: 50, default: 8}
+        method: {type: string, enum: [kmeans, gmm], default: kmeans}
+        normalise: {type: string, enum: [bounds, zscore], default: bounds}
+        seed: {type: integer, minimum: 0, default: 1}
+        filter: {$ref: '#/components/schemas/ClusterFilter'}
+    ClusterFilter:
+      type: object
+      additionalProperties: false
+      description: |
+        null fields do not filter. scenario matches provenance.scenario,
+        provenance.config.scenario or the fitting job's config; tag matches
+        provenance.tag or an entry of provenance.tags; max_cost keeps sets with a
+        cost at most this; since/until bound created_at.
+      properties:
+        scenario: {type: [string, 'null']}
+        model: {type: [string, 'null']}
+        tag: {type: [string, 'null']}
+        max_cost: {type: [number, 'null']}
+        since: {type: [string, 'null'], format: date-time}
+        until: {type: [string, 'null'], format: date-time}
+    ClusterConfig:
+      type: object
+      description: The request as resolved (defaults filled), with the ids of the input sets.
+      required: [controller, k, k_min, k_max, method, normalise, seed, filter, input_sets]
+      properties:
+        controller: {type: string}
+        k:
+          oneOf:
+            - {type: string, enum: [auto]}
+            - {type: integer}
+        k_min: {type: integer}
+        k_max: {type: integer}
+        method: {type: string, enum: [kmeans, gmm]}
+        normalise: {type: string, enum: [bounds, zscore]}
+        seed: {type: integer}
+        filter: {$ref: '#/components/schemas/ClusterFilter'}
+        input_sets:
+          type: array
+          items: {type: string}
+        skipped_sets:
+          type: array
+          description: Matching sets lacking one of the controller's parameters.
+          items: {type: string}
+    ClusterRun:
+      type: object
+      required: [id, created_at, config, result]
+      properties:
+        id: {type: string}
+        created_at: {type: string, format: date-time}
+        config: {$ref: '#/components/schemas/ClusterConfig'}
+        result: {$ref: '#/components/schemas/ClusterResult'}
+    ClusterRunPage:
+      type: object
+      required: [items, total, limit, offset]
+      properties:
+        items:
+          type: array
+          items: {$ref: '#/components/schemas/ClusterRun'}
+        total: {type: integer}
+        limit: {type: integer}
+        offset: {type: integer}
+    ClusterParameter:
+      type: object
+      required: [name, unit, lo, hi]
+      properties:
+        name: {type: string}
+        unit: {type: string}
+        lo: {type: number, description: Controller lower bound.}
+        hi: {type: number, description: Controller upper bound.}
+    Spread:
+      type: object
+      required: [std, min, max, p05, p25, p50, p75, p95]
+      description: Member statistics in real units; sample std (0 for one member); percentiles by linear interpolation.
+      properties:
+        std: {type: number}
+        min: {type: number}
+        max: {type: number}
+        p05: {type: number}
+        p25: {type: number}
+        p50: {type: number}
+        p75: {type: number}
+        p95: {type: number}
+    FuzzyNumber:
+      type: object
+      required: [min, mode, max, alpha_cuts]
+      description: Triangular fuzzy number; min/max are the members' extremes, mode the centroid clipped into [min, max].
+      properties:
+        min: {type: number}
+        mode: {type: number}
+        max: {type: number}
+        alpha_cuts:
+          type: array
+          description: Cuts at alpha 0, 0.5, 1 ([min + a (mode - min), max - a (max - mode)]).
+          items:
+            type: object
+            required: [alpha, lo, hi]
+            properties:
+              alpha: {type: number}
+              lo: {type: number}
+              hi: {type: number}
+    Cluster:
+      type: object
+      required: [index, size, members, centroid, spread, fuzzy, silhouette]
+      properties:
+        index: {type: integer, description: 0 is the largest cluster (ties by smallest member id).}
+        size: {type: integer}
+        members:
+          type: array
+          items: {type: string}
+        centroid:
+          type: object
+          description: Mean of the members per parameter, real units.
+          additionalProperties: {type: number}
+        spread:
+          type: object
+          additionalProperties: {$ref: '#/components/schemas/Spread'}
+        fuzzy:
+          type: object
+          additionalProperties: {$ref: '#/components/schemas/FuzzyNumber'}
+        silhouette: {type: number}
+    ClusterResult:
+      type: object
+      description: Schema collic-clusters/1. Outliers (negative silhouette, or distance to the centroid beyond Q3 + 3 IQR of the cluster's distances) stay assigned and counted.
+      required: [schema, controller, model_id, model_version, normalise, method, seed, n_sets, parameters, k, silhouette, k_scores, clusters, outliers]
+      properties:
+        schema: {type: string, enum: [collic-clusters/1]}
+        controller: {type: string}
+        model_id: {type: string, description: Model id of the sets (comma-joined when they differ).}
+        model_version: {type: string}
+        normalise: {type: string, enum: [bounds, zscore]}
+        method: {type: string, enum: [kmeans, gmm]}
+        seed: {type: integer}
+        n_sets: {type: integer}
+        parameters:
+          type: array
+          items: {$ref: '#/components/schemas/ClusterParameter'}
+        k: {type: integer}
+        silhouette: {type: number, description: Mean silhouette over all sets (0 when k = 1).}
+        k_scores:
+          type: array
+          items:
+            type: object
+            required: [k, silhouette]
+            properties:
+              k: {type: integer}
+              silhouette: {type: number}
+        clusters:
+          type: array
+          items: {$ref: '#/components/schemas/Cluster'}
+        outliers:
+          type: array
+          items: {type: string}
+        points:
+          type: array
+          description: Every input set with its cluster (absent in lists and exports).
+          items:
+            type: object
+            required: [pset_id, subject_id, values, cluster]
+            properties:
+              pset_id: {type: string}
+              subject_id: {type: [string, 'null']}
+              values:
+                type: object
+                additionalProperties: {type: number}
+              cluster: {type: integer}
+    FleetExport:
+      type: object
+      description: Schema collic-fleet/1, the ClusterResult fields (without points) plus fleet_seed and the occupants.
+      required: [schema, controller, model_id, model_version, normalise, method, seed, fleet_seed, n_sets, parameters, k, silhouette, k_scores, clusters, outliers, fleet]
+      properties:
+        schema: {type: string, enum: [collic-fleet/1]}
+        controller: {type: string}
+        model_id: {type: string}
+        model_version: {type: string}
+        normalise: {type: string, enum: [bounds, zscore]}
+        method: {type: string, enum: [kmeans, gmm]}
+        seed: {type: integer}
+        fleet_seed: {type: integer}
+        n_sets: {type: integer}
+        parameters:
+          type: array
+          items: {$ref: '#/components/schemas/ClusterParameter'}
+        k: {type: integer}
+        silhouette: {type: number}
+        k_scores:
+          type: array
+          items: {type: object}
+        clusters:
+          type: array
+          items: {$ref: '#/components/schemas/Cluster'}
+        outliers:
+          type: array
+          items: {type: string}
+        fleet:
+          type: array
+          items:
+            type: object
+            required: [occupant, cluster, values]
+            properties:
+              occupant: {type: integer, minimum: 1}
+              cluster: {type: integer}
+              values:
+                type: object
+                description: Parameter values inside the controller bounds.
+                additionalProperties: {type: number}
     Health:
       type: object
       required: [status, database, workers, version]

@@ -173,6 +173,7 @@ impl ServeArgs {
                     .max_trace_samples
                     .or(file.max_trace_samples)
                     .unwrap_or(defaults.max_trace_samples),
+                max_fleet_size: defaults.max_fleet_size,
             },
             lease: Duration::from_secs_f64(lease_secs),
             max_attempts,

@@ -43,6 +43,7 @@
 //! ```
 #![deny(missing_docs)]
 
+mod clusters;
 mod config;
 mod error;
 mod metrics;

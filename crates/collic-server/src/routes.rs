@@ -22,6 +22,7 @@ use serde_json::{json, Map, Value};
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 
+use crate::clusters;
 use crate::error::{ApiError, PROBLEM_JSON};
 use crate::runner::{FieldError, JobError, TraceInput};
 use crate::validate::{check_c3d, check_config, parse_csv, valid_id};
@@ -58,6 +59,18 @@ fn route_table() -> Vec<(&'static str, Method, MethodRouter<AppState>)> {
         ("/parameter-sets", Method::GET, get(list_parameter_sets)),
         ("/parameter-sets", Method::POST, post(import_parameter_set)),
         ("/parameter-sets/{id}", Method::GET, get(get_parameter_set)),
+        (
+            "/clusters",
+            Method::POST,
+            post(clusters::create_cluster_run),
+        ),
+        ("/clusters", Method::GET, get(clusters::list_cluster_runs)),
+        ("/clusters/export", Method::GET, get(clusters::export_fleet)),
+        (
+            "/clusters/{id}",
+            Method::GET,
+            get(clusters::get_cluster_run),
+        ),
         ("/models", Method::GET, get(list_models)),
         ("/scenarios", Method::GET, get(list_scenarios)),
         ("/controllers", Method::GET, get(list_controllers)),
@@ -247,7 +260,7 @@ async fn method_not_allowed(req: Request) -> ApiError {
 
 // ------------------------------------------------------------- helpers
 
-fn check_id(field: &str, id: &str) -> ApiResult<()> {
+pub(crate) fn check_id(field: &str, id: &str) -> ApiResult<()> {
     if valid_id(id) || (id.len() == 36 && id.chars().all(|c| c.is_ascii_hexdigit() || c == '-')) {
         Ok(())
     } else {
@@ -269,7 +282,7 @@ fn content_type(headers: &HeaderMap) -> String {
         .unwrap_or_default()
 }
 
-async fn read_body(body: Body, limit: usize) -> ApiResult<Bytes> {
+pub(crate) async fn read_body(body: Body, limit: usize) -> ApiResult<Bytes> {
     to_bytes(body, limit).await.map_err(|e| {
         let text = format!("{e} {:?}", std::error::Error::source(&e));
         if text.contains("length limit") {
@@ -283,7 +296,7 @@ async fn read_body(body: Body, limit: usize) -> ApiResult<Bytes> {
     })
 }
 
-fn parse_json(bytes: &[u8], what: &str) -> ApiResult<Value> {
+pub(crate) fn parse_json(bytes: &[u8], what: &str) -> ApiResult<Value> {
     serde_json::from_slice(bytes).map_err(|e| {
         ApiError::bad_field(
             what,
@@ -296,7 +309,7 @@ fn parse_json(bytes: &[u8], what: &str) -> ApiResult<Value> {
     })
 }
 
-fn require_json(headers: &HeaderMap) -> ApiResult<()> {
+pub(crate) fn require_json(headers: &HeaderMap) -> ApiResult<()> {
     match content_type(headers).as_str() {
         "application/json" => Ok(()),
         "" => Err(ApiError::unsupported_media(
@@ -308,12 +321,14 @@ fn require_json(headers: &HeaderMap) -> ApiResult<()> {
     }
 }
 
-fn query<T>(q: Result<Query<T>, axum::extract::rejection::QueryRejection>) -> ApiResult<T> {
+pub(crate) fn query<T>(
+    q: Result<Query<T>, axum::extract::rejection::QueryRejection>,
+) -> ApiResult<T> {
     q.map(|Query(v)| v)
         .map_err(|e| ApiError::bad_field("query", e.body_text()))
 }
 
-fn page_bounds(limit: Option<i64>, offset: Option<i64>) -> ApiResult<(i64, i64)> {
+pub(crate) fn page_bounds(limit: Option<i64>, offset: Option<i64>) -> ApiResult<(i64, i64)> {
     let limit = limit.unwrap_or(50);
     let offset = offset.unwrap_or(0);
     if !(1..=500).contains(&limit) {

@@ -18,6 +18,8 @@ pub struct Limits {
     pub max_generations: u64,
     /// Most samples (rows) in a trace (413 beyond).
     pub max_trace_samples: usize,
+    /// Most occupants in one fleet export (422 beyond).
+    pub max_fleet_size: usize,
 }
 
 impl Default for Limits {
@@ -27,6 +29,7 @@ impl Default for Limits {
             max_swarm: 200,
             max_generations: 1000,
             max_trace_samples: 200_000,
+            max_fleet_size: 100_000,
         }
     }
 }

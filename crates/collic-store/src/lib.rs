@@ -45,6 +45,7 @@
 //! ```
 #![deny(missing_docs)]
 
+mod clusters;
 mod types;
 
 use std::path::Path;
@@ -56,6 +57,7 @@ use sha2::{Digest, Sha256};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{FromRow, SqlitePool};
 
+pub use clusters::{ClusterRun, NewClusterRun, ParameterSetQuery};
 pub use types::*;
 
 /// The database driver's error type (re-exported for callers matching on it).

@@ -3,3 +3,4 @@
 
 pub mod http;
 pub mod runner;
+pub mod schema;

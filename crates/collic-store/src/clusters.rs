@@ -1,0 +1,218 @@
+//! Cluster runs (table `cluster_runs`) and the parameter-set query that feeds
+//! a clustering. Plain SELECT/INSERT with `?N` binds, kept apart from `lib.rs`
+//! so another backend can port them one by one.
+
+use serde_json::Value;
+use sqlx::FromRow;
+
+use crate::{
+    new_id, now_ms, parse_json, parse_json_opt, to_json_text, Page, ParameterSet, PsetRow, Result,
+    Store, StoreError,
+};
+
+/// A clustering to store: its resolved settings (including the seed and the
+/// ids of the input sets) and its result, both JSON documents to the store.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewClusterRun {
+    /// Controller clustered.
+    pub controller: String,
+    /// Resolved settings.
+    pub config: Value,
+    /// The result document (`collic-clusters/1`).
+    pub result: Value,
+}
+
+/// A stored cluster run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClusterRun {
+    /// Id (UUID).
+    pub id: String,
+    /// Controller clustered.
+    pub controller: String,
+    /// Resolved settings.
+    pub config: Value,
+    /// `finished` (runs are computed before they are stored).
+    pub status: String,
+    /// Result document.
+    pub result: Option<Value>,
+    /// Creation time, Unix ms.
+    pub created_at: i64,
+    /// Finish time, Unix ms.
+    pub finished_at: Option<i64>,
+}
+
+/// Which parameter sets a clustering takes. `None` fields do not filter.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ParameterSetQuery {
+    /// Controller (required).
+    pub controller: String,
+    /// Scenario: matches `provenance.scenario`, `provenance.config.scenario` or,
+    /// for calibrated sets, the job config's `scenario`.
+    pub scenario: Option<String>,
+    /// Model id.
+    pub model: Option<String>,
+    /// Tag: matches `provenance.tag` (string) or an entry of `provenance.tags` (array).
+    pub tag: Option<String>,
+    /// Only sets with a cost at most this (sets without a cost are excluded).
+    pub max_cost: Option<f64>,
+    /// Created at or after (Unix ms).
+    pub since: Option<i64>,
+    /// Created at or before (Unix ms).
+    pub until: Option<i64>,
+}
+
+#[derive(FromRow)]
+struct RunRow {
+    id: String,
+    controller: String,
+    config: String,
+    status: String,
+    result: Option<String>,
+    created_at: i64,
+    finished_at: Option<i64>,
+}
+
+impl RunRow {
+    fn into_run(self) -> Result<ClusterRun> {
+        Ok(ClusterRun {
+            config: parse_json("cluster_runs.config", &self.config)?,
+            result: parse_json_opt("cluster_runs.result", self.result)?,
+            id: self.id,
+            controller: self.controller,
+            status: self.status,
+            created_at: self.created_at,
+            finished_at: self.finished_at,
+        })
+    }
+}
+
+fn provenance_str<'a>(p: &'a Value, key: &str) -> Option<&'a str> {
+    p.get(key).and_then(Value::as_str)
+}
+
+fn has_tag(p: &Value, tag: &str) -> bool {
+    provenance_str(p, "tag") == Some(tag)
+        || p.get("tags")
+            .and_then(Value::as_array)
+            .is_some_and(|a| a.iter().any(|t| t.as_str() == Some(tag)))
+}
+
+impl Store {
+    /// Stores a finished cluster run.
+    pub async fn insert_cluster_run(&self, run: &NewClusterRun) -> Result<ClusterRun> {
+        let id = new_id();
+        let now = now_ms();
+        sqlx::query(
+            "INSERT INTO cluster_runs (id, controller, config, status, result, created_at, finished_at) \
+             VALUES (?1, ?2, ?3, 'finished', ?4, ?5, ?5)",
+        )
+        .bind(&id)
+        .bind(&run.controller)
+        .bind(to_json_text(&run.config))
+        .bind(to_json_text(&run.result))
+        .bind(now)
+        .execute(&self.pool)
+        .await?;
+        self.cluster_run(&id).await
+    }
+
+    /// A cluster run.
+    pub async fn cluster_run(&self, id: &str) -> Result<ClusterRun> {
+        let row: Option<RunRow> = sqlx::query_as(
+            "SELECT id, controller, config, status, result, created_at, finished_at \
+             FROM cluster_runs WHERE id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        row.ok_or_else(|| StoreError::NotFound {
+            what: "cluster run",
+            id: id.to_string(),
+        })?
+        .into_run()
+    }
+
+    /// Cluster runs, newest first, optionally of one controller.
+    pub async fn list_cluster_runs(
+        &self,
+        controller: Option<&str>,
+        limit: i64,
+        offset: i64,
+    ) -> Result<Page<ClusterRun>> {
+        let rows: Vec<RunRow> = sqlx::query_as(
+            "SELECT id, controller, config, status, result, created_at, finished_at \
+             FROM cluster_runs WHERE (?1 IS NULL OR controller = ?1) \
+             ORDER BY created_at DESC, id DESC LIMIT ?2 OFFSET ?3",
+        )
+        .bind(controller)
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(&self.pool)
+        .await?;
+        let (total,): (i64,) = sqlx::query_as(
+            "SELECT COUNT(*) FROM cluster_runs WHERE (?1 IS NULL OR controller = ?1)",
+        )
+        .bind(controller)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(Page {
+            items: rows
+                .into_iter()
+                .map(RunRow::into_run)
+                .collect::<Result<_>>()?,
+            total,
+            limit,
+            offset,
+        })
+    }
+
+    /// Every parameter set matching `q`, ordered by id. Controller, model,
+    /// cost and dates are filtered in SQL; scenario and tag (which live in
+    /// JSON documents) in Rust.
+    pub async fn parameter_sets_matching(
+        &self,
+        q: &ParameterSetQuery,
+    ) -> Result<Vec<ParameterSet>> {
+        let rows: Vec<PsetRow> = sqlx::query_as(
+            "SELECT id, subject_id, job_id, source, controller, parameters, cost, ratings, \
+             uncertainty, model_id, model_version, seed, collic_version, provenance, created_at \
+             FROM parameter_sets WHERE controller = ?1 AND (?2 IS NULL OR model_id = ?2) \
+             AND (?3 IS NULL OR cost <= ?3) AND (?4 IS NULL OR created_at >= ?4) \
+             AND (?5 IS NULL OR created_at <= ?5) ORDER BY id",
+        )
+        .bind(&q.controller)
+        .bind(&q.model)
+        .bind(q.max_cost)
+        .bind(q.since)
+        .bind(q.until)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for row in rows {
+            let set = row.into_set()?;
+            if let Some(tag) = &q.tag {
+                if !has_tag(&set.provenance, tag) {
+                    continue;
+                }
+            }
+            if let Some(scenario) = &q.scenario {
+                let p = &set.provenance;
+                let mut hit = provenance_str(p, "scenario") == Some(scenario.as_str())
+                    || p.get("config").and_then(|c| provenance_str(c, "scenario"))
+                        == Some(scenario.as_str());
+                if !hit {
+                    if let Some(job_id) = &set.job_id {
+                        let job = self.job(job_id).await?;
+                        hit = job.config.get("scenario").and_then(Value::as_str)
+                            == Some(scenario.as_str());
+                    }
+                }
+                if !hit {
+                    continue;
+                }
+            }
+            out.push(set);
+        }
+        Ok(out)
+    }
+}
