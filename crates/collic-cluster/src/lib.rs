@@ -692,3 +692,66 @@ fn build_result(
         points: assigned,
     }
 }
+
+/// One stored parameter set as a name -> value map (what the store holds).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetValues {
+    /// Parameter set id.
+    pub pset_id: String,
+    /// Subject, if known.
+    pub subject_id: Option<String>,
+    /// Model id.
+    pub model_id: String,
+    /// Model version.
+    pub model_version: String,
+    /// Values by parameter name (other keys are ignored).
+    pub values: BTreeMap<String, f64>,
+}
+
+/// Builds a [`Dataset`] from stored sets, returning it with the ids of the
+/// sets left out.
+///
+/// A controller may list optional parameters (e.g. per-muscle-group
+/// overrides that default to a shared value) that most sets do not carry, so
+/// the clustered parameters are those of `parameters` (in their order) with a
+/// finite value in more than half of the sets; sets lacking any of them are
+/// left out. Model id and version are the distinct values, sorted and
+/// comma-joined.
+pub fn dataset_from_sets(
+    controller: &str,
+    parameters: &[Parameter],
+    sets: &[SetValues],
+) -> (Dataset, Vec<String>) {
+    let has = |s: &SetValues, name: &str| s.values.get(name).is_some_and(|v| v.is_finite());
+    let used: Vec<Parameter> = parameters
+        .iter()
+        .filter(|p| 2 * sets.iter().filter(|s| has(s, &p.name)).count() > sets.len())
+        .cloned()
+        .collect();
+    let mut points = Vec::new();
+    let mut skipped = Vec::new();
+    let mut ids = Vec::new();
+    let mut versions = Vec::new();
+    for s in sets {
+        if used.iter().all(|p| has(s, &p.name)) {
+            points.push(Point::new(
+                &s.pset_id,
+                s.subject_id.clone(),
+                used.iter().map(|p| s.values[&p.name]).collect(),
+            ));
+            ids.push(s.model_id.as_str());
+            versions.push(s.model_version.as_str());
+        } else {
+            skipped.push(s.pset_id.clone());
+        }
+    }
+    for v in [&mut ids, &mut versions] {
+        v.sort_unstable();
+        v.dedup();
+    }
+    skipped.sort();
+    (
+        Dataset::new(controller, ids.join(","), versions.join(","), used, points),
+        skipped,
+    )
+}

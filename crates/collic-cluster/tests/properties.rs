@@ -315,3 +315,36 @@ fn bad_input_is_refused_with_the_field() {
         Err(ClusterError::BadFleetSize { .. })
     ));
 }
+
+#[test]
+fn optional_parameters_carried_by_few_sets_are_left_out() {
+    use collic_cluster::{dataset_from_sets, SetValues};
+    let mut params = pd_params();
+    params.push(Parameter::new("k_p_flexors", "1", 0.0, 5.0));
+    let set = |id: &str, extra: bool, model: &str| SetValues {
+        pset_id: id.into(),
+        subject_id: None,
+        model_id: model.into(),
+        model_version: "1".into(),
+        values: [("k_p", 1.0), ("k_d", 0.1), ("tau", 0.1)]
+            .into_iter()
+            .chain(extra.then_some(("k_p_flexors", 2.0)))
+            .map(|(k, v)| (k.to_string(), v))
+            .collect(),
+    };
+    let mut lacking = set("d", false, "m1");
+    lacking.values.remove("k_d");
+    let sets = vec![
+        set("a", true, "m1"),
+        set("b", false, "m2"),
+        set("c", false, "m1"),
+        lacking,
+    ];
+    let (data, skipped) = dataset_from_sets("pd", &params, &sets);
+    let names: Vec<&str> = data.parameters.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["k_p", "k_d", "tau"]);
+    assert_eq!(data.points.len(), 3);
+    assert_eq!(skipped, ["d"]);
+    assert_eq!(data.model_id, "m1,m2");
+    assert_eq!(data.model_version, "1");
+}

@@ -11,8 +11,8 @@ use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 
 use collic_cluster::{
-    ClusterError, ClusterResult, Config, Dataset, FleetExport, KChoice, Method, Normalise,
-    Parameter, Point,
+    dataset_from_sets, ClusterError, ClusterResult, Config, FleetExport, KChoice, Method,
+    Normalise, Parameter, SetValues,
 };
 use collic_store::{ClusterRun, NewClusterRun, ParameterSetQuery};
 
@@ -357,39 +357,31 @@ fn cluster_error(e: ClusterError) -> ApiError {
 /// (with the input set ids) and the result.
 async fn run_clustering(state: &AppState, r: Resolved) -> ApiResult<(Value, ClusterResult)> {
     let sets = state.store().parameter_sets_matching(&r.query).await?;
-    let mut points = Vec::with_capacity(sets.len());
-    let mut skipped = Vec::new();
-    let mut models: Vec<(String, String)> = Vec::new();
-    for s in &sets {
-        let values: Option<Vec<f64>> = r
-            .parameters
-            .iter()
-            .map(|p| {
-                s.parameters
-                    .get(&p.name)
-                    .and_then(Value::as_f64)
-                    .filter(|v| v.is_finite())
-            })
-            .collect();
-        match values {
-            Some(values) => {
-                let m = (s.model_id.clone(), s.model_version.clone());
-                if !models.contains(&m) {
-                    models.push(m);
-                }
-                points.push(Point::new(&s.id, s.subject_id.clone(), values));
-            }
-            None => skipped.push(s.id.clone()),
-        }
-    }
-    if points.is_empty() {
+    let stored: Vec<SetValues> = sets
+        .iter()
+        .map(|s| SetValues {
+            pset_id: s.id.clone(),
+            subject_id: s.subject_id.clone(),
+            model_id: s.model_id.clone(),
+            model_version: s.model_version.clone(),
+            values: s
+                .parameters
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x)))
+                .collect(),
+        })
+        .collect();
+    let (data, skipped) = dataset_from_sets(&r.query.controller, &r.parameters, &stored);
+    if data.points.is_empty() || data.parameters.is_empty() {
         let filtered = r.view["filter"]
             .as_object()
             .is_some_and(|f| f.values().any(|v| !v.is_null()));
         return Err(ApiError::invalid(vec![FieldError::new(
             if filtered { "filter" } else { "controller" },
             format!(
-                "no parameter sets of controller {:?} with every parameter ({}){} to cluster",
+                "no parameter sets of controller {:?} with its parameters ({}){} to cluster",
                 r.query.controller,
                 r.parameters
                     .iter()
@@ -400,19 +392,6 @@ async fn run_clustering(state: &AppState, r: Resolved) -> ApiResult<(Value, Clus
             ),
         )]));
     }
-    models.sort();
-    let join = |f: fn(&(String, String)) -> &str| {
-        let mut v: Vec<&str> = models.iter().map(f).collect();
-        v.dedup();
-        v.join(",")
-    };
-    let data = Dataset::new(
-        r.query.controller.clone(),
-        join(|m| m.0.as_str()),
-        join(|m| m.1.as_str()),
-        r.parameters,
-        points,
-    );
     let mut view = r.view;
     let mut input: Vec<&str> = data.points.iter().map(|p| p.pset_id.as_str()).collect();
     input.sort_unstable();

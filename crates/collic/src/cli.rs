@@ -65,6 +65,8 @@ enum Cmd {
     Rate(collic_fit::cli::RateArgs),
     /// List every controller with its parameters (name, unit, default, bounds).
     Controllers(collic_control::cli::ControllersArgs),
+    /// Cluster the stored parameter sets of a controller; optionally sample a fleet.
+    Cluster(crate::cluster_cmd::ClusterArgs),
     /// Analyses of simulated responses.
     Analyze {
         #[command(subcommand)]
@@ -356,6 +358,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Synth(a) => collic_fit::cli::run_synth(a),
         Cmd::Rate(a) => collic_fit::cli::run_rate(a),
         Cmd::Controllers(a) => collic_control::cli::run_controllers(&a),
+        Cmd::Cluster(a) => crate::cluster_cmd::run(a),
         Cmd::Analyze {
             cmd: AnalyzeCmd::Freq(a),
         } => collic_control::cli::run_analyze_freq(&a),

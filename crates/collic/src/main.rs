@@ -1,6 +1,7 @@
 //! The `collic` command line.
 mod bench;
 mod cli;
+mod cluster_cmd;
 mod http;
 mod runner;
 
