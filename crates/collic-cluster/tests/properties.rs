@@ -348,3 +348,32 @@ fn optional_parameters_carried_by_few_sets_are_left_out() {
     assert_eq!(data.model_id, "m1,m2");
     assert_eq!(data.model_version, "1");
 }
+
+#[test]
+fn recovers_closer_groups_with_default_settings() {
+    // Harder than above: centres >= 0.3 apart (normalised), spreads up to 0.05.
+    // Also prints how often k is right at 0.25 apart (measured, not asserted).
+    let mut worst = 1.0f64;
+    for seed in 0..16u64 {
+        let k = 2 + (seed as usize % 4);
+        let (data, truth) = population(5000 + seed, k, 0.3, (0.02, 0.05));
+        let (found_k, ari) = ari_vs_truth(&data, &truth, &Config::default());
+        assert_eq!(
+            found_k, k,
+            "population {seed}: picked k={found_k}, truth {k}"
+        );
+        assert!(ari >= 0.9, "population {seed}: ARI {ari}");
+        worst = worst.min(ari);
+    }
+    println!("0.3 apart, spread <= 0.05: worst ARI over 16 populations {worst:.4}");
+    let mut right = 0;
+    let mut good = 0;
+    for seed in 0..16u64 {
+        let k = 2 + (seed as usize % 4);
+        let (data, truth) = population(5000 + seed, k, 0.25, (0.02, 0.05));
+        let (found_k, ari) = ari_vs_truth(&data, &truth, &Config::default());
+        right += usize::from(found_k == k);
+        good += usize::from(ari >= 0.9);
+    }
+    println!("0.25 apart, spread <= 0.05: right k {right}/16, ARI >= 0.9 {good}/16");
+}
