@@ -224,7 +224,8 @@ fn far_point_is_flagged_but_assigned() {
     let (mut data, _) = population(13, 2, 0.5, (0.01, 0.02));
     let c0 = data.points[0].values.clone();
     let far: Vec<f64> = c0.iter().map(|v| v * 1.0).collect();
-    // Push one member of the first group far along k_d while staying nearer its own group.
+    // Move a copy of one member 0.09 s along tau (0.3 in normalised units): far
+    // beyond its cluster's spread, still nearer its own group.
     let mut far = far;
     far[2] = if far[2] > 0.15 {
         far[2] - 0.09
