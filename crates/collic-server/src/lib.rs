@@ -43,6 +43,7 @@
 //! ```
 #![deny(missing_docs)]
 
+mod clusters;
 mod config;
 pub mod dashboard;
 mod error;
