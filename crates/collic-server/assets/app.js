@@ -221,16 +221,17 @@ function chart(spec) {
 
 function progressOf(job) {
   const p = job.progress || {};
+  const gen = p.generation ?? p.iteration;
   const gens = (job.config && job.config.optimiser && job.config.optimiser.generations) || 100;
   let pct = 0;
   if (job.status === "succeeded") pct = 100;
   else if (job.status === "running" || job.status === "queued") {
-    if (p.phase === "pso") pct = Math.min(1, (p.iteration || 0) / gens) * 85;
-    else if (p.phase) pct = 85 + Math.min(1, (p.iteration || 0) / 30) * 14;
-  } else pct = Math.min(99, p.phase === "pso" ? ((p.iteration || 0) / gens) * 85 : p.phase ? 90 : 0);
+    if (p.phase === "pso") pct = Math.min(1, (gen || 0) / gens) * 85;
+    else if (p.phase) pct = 85 + Math.min(1, (gen || 0) / 30) * 14;
+  } else pct = Math.min(99, p.phase === "pso" ? ((gen || 0) / gens) * 85 : p.phase ? 90 : 0);
   pct = Math.round(pct);
   const text = job.status === "succeeded" ? "done" : p.phase
-    ? `${p.phase === "pso" ? "generation" : p.phase + " step"} ${p.iteration ?? "–"}${p.phase === "pso" ? " / " + gens : ""} · best cost ${fmt(p.best_cost)}`
+    ? `${p.phase === "pso" ? "generation" : p.phase + " step"} ${gen ?? "–"}${p.phase === "pso" ? " / " + gens : ""} · best cost ${fmt(p.best_cost)}`
     : job.status === "queued" ? "waiting for a worker" : "";
   return { pct, text };
 }
@@ -424,7 +425,7 @@ async function pageCalibration(id) {
     const swarm = curves.swarm || {};
     const done = (swarm.generations || []).filter((g) => Number.isFinite(g.best_cost));
     const pso = done.length ? done.map((g) => [g.generation, g.best_cost])
-      : history.items.filter((h) => (h.entry || {}).phase === "pso" && Number.isFinite(h.best_cost)).map((h) => [h.iteration, h.best_cost]);
+      : history.items.filter((h) => (h.entry || {}).phase === "pso" && Number.isFinite(h.best_cost)).map((h) => [(h.entry || {}).generation ?? h.iteration, h.best_cost]);
     const refine = history.items.filter((h) => (h.entry || {}).phase === "refine" && Number.isFinite(h.best_cost));
     const lastGen = pso.length ? Math.max(...pso.map((p) => p[0])) : 0;
     figs.push(chart({ id: "convergence", title: "Best cost per generation", xlabel: "generation (PSO), then refinement step", integerX: true, ylabel: `best cost (${objective}, ${costUnit}, log scale)`, logY: true,

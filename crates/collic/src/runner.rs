@@ -400,10 +400,15 @@ impl JobRunner for FitRunner {
         let (problem_ref, opts_ref) = (&problem, &opts);
         let fit = std::thread::scope(|s| {
             let worker = s.spawn(move || {
+                // `iteration` numbers every progress event of the job (the
+                // store keys the history by it); `generation` restarts per phase.
+                let seq = std::sync::atomic::AtomicI64::new(0);
                 let send = move |p: &collic_fit::optim::Progress<'_>| {
+                    let iteration = seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                     let _ = tx.send(json!({
                         "phase": p.phase,
-                        "iteration": p.generation,
+                        "iteration": iteration,
+                        "generation": p.generation,
                         "evaluations": p.evaluations,
                         "best_cost": p.best_cost,
                         "best_params": p.best_params,
