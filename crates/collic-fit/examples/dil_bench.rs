@@ -89,6 +89,24 @@ fn main() -> anyhow::Result<()> {
     if let Some(n) = std::env::var("SMI").ok().and_then(|v| v.parse().ok()) {
         opts.space_mapping_iterations = n;
     }
+    // SMOOTH=w, STARTS=n, FINE_STARTS=n, POLISH=f override the reflex
+    // smoothing width, the multi-start count, the fine starts and the
+    // polish tolerance.
+    if let Some(w) = std::env::var("SMOOTH").ok().and_then(|v| v.parse().ok()) {
+        opts.smoothing = w;
+    }
+    if let Some(n) = std::env::var("STARTS").ok().and_then(|v| v.parse().ok()) {
+        opts.starts = n;
+    }
+    if let Some(n) = std::env::var("FINE_STARTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        opts.fine_starts = n;
+    }
+    if let Some(f) = std::env::var("POLISH").ok().and_then(|v| v.parse().ok()) {
+        opts.polish_tolerance = f;
+    }
     let truth: Vec<f64> = set
         .iter()
         .map(|s| s.split('=').nth(1).unwrap().parse().unwrap())
@@ -98,6 +116,21 @@ fn main() -> anyhow::Result<()> {
     let fit = calibrate(&problem, &opts, None, None)?;
     println!("{}", summary(&fit));
     println!("evals {:?} wall {:?}", fit.evaluations, fit.wall_time);
+    println!(
+        "pso best {:?} (cost {:.4e}, search step{}); local bests {:?}",
+        fit.history.generations.last().map(|g| &g.best_position),
+        fit.pso_cost,
+        if opts.smoothing > 0.0 {
+            ", smoothed"
+        } else {
+            ""
+        },
+        fit.history
+            .local_searches
+            .iter()
+            .filter_map(|s| s.last().map(|l| (l.cost, l.params.clone())))
+            .collect::<Vec<_>>()
+    );
     println!(
         "hybrid: pso stop {:?} after {} generations, pso cost {:.4e} (fine {:?}), refine stop {:?}, {} iterations",
         fit.pso_stop,

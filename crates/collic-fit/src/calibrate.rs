@@ -14,8 +14,9 @@
 use crate::fit_error::FitError;
 use crate::objective::{Objective, Signals, TargetScore};
 use crate::optim::{
-    fd_hessian, pattern_search, pso, refine, spd_inverse, BatchCost, Bounds, Generation, Mapped,
-    ProgressFn, PsoOptions, RefineOptions, RefineStep, SearchMap, Stop,
+    fd_hessian, nelder_mead, pattern_search, pso, refine, spd_inverse, BatchCost, Bounds,
+    Generation, Mapped, ProgressFn, PsoOptions, RefineOptions, RefineResult, RefineStep, SearchMap,
+    Stop,
 };
 use crate::trace::{Dimension, Trace, TraceColumn, Unit};
 use collic_control::{schema, ControllerKind, Scenario};
@@ -335,13 +336,53 @@ impl Problem {
     /// Run every case at `x` on `sims`. `Err` when the controller cannot
     /// be built or a run fails (divergence included).
     pub fn run(&self, sims: &mut [Simulator<'_>], x: &[f64]) -> Result<(), FitError> {
+        self.run_smoothed(sims, x, None)
+    }
+
+    /// [`Problem::run`], with the reflex's on/off law replaced by a
+    /// smooth one of strain width `smoothing` (see [`SmoothReflex`]) when
+    /// `smoothing` is given and [`Problem::can_smooth`].
+    pub fn run_smoothed(
+        &self,
+        sims: &mut [Simulator<'_>],
+        x: &[f64],
+        smoothing: Option<f64>,
+    ) -> Result<(), FitError> {
         let params = self.params(x);
+        let smooth = smoothing
+            .filter(|w| *w > 0.0 && self.can_smooth())
+            .map(|w| SmoothReflex::new(&params, &self.stim_init, w));
         for s in sims.iter_mut() {
-            let mut ctrl =
-                collic_control::build(self.controller, &params, &self.model, &self.stim_init)?;
-            s.run(ctrl.as_mut())?;
+            match &smooth {
+                Some(c) => {
+                    let mut c = c.clone();
+                    s.run(&mut c)?;
+                }
+                None => {
+                    let mut ctrl = collic_control::build(
+                        self.controller,
+                        &params,
+                        &self.model,
+                        &self.stim_init,
+                    )?;
+                    s.run(ctrl.as_mut())?;
+                }
+            }
         }
         Ok(())
+    }
+
+    /// Whether the smoothed reflex applies: controller `reflex` with only
+    /// the shared parameters `stim_max`, `delta_eps_lim`, `tau` (no
+    /// per-muscle-group overrides).
+    pub fn can_smooth(&self) -> bool {
+        self.controller == ControllerKind::Reflex
+            && self
+                .free
+                .iter()
+                .map(|f| f.name.as_str())
+                .chain(self.fixed.keys().map(|k| k.as_str()))
+                .all(|n| REFLEX_SHARED.contains(&n))
     }
 
     /// Cost at `x` and whether the simulation diverged.
@@ -356,7 +397,19 @@ impl Problem {
         x: &[f64],
         corrections: Option<&Signals>,
     ) -> (f64, bool) {
-        match self.run(sims, x) {
+        self.cost_smoothed(sims, x, corrections, None)
+    }
+
+    /// [`Problem::cost_corrected`] with an optional reflex smoothing width
+    /// (see [`Problem::run_smoothed`]).
+    pub fn cost_smoothed(
+        &self,
+        sims: &mut [Simulator<'_>],
+        x: &[f64],
+        corrections: Option<&Signals>,
+        smoothing: Option<f64>,
+    ) -> (f64, bool) {
+        match self.run_smoothed(sims, x, smoothing) {
             Ok(()) => {
                 let rs: Vec<&Response> = sims.iter().map(|s| s.response()).collect();
                 (self.objective.cost_corrected(&rs, corrections), false)
@@ -391,6 +444,67 @@ impl Problem {
         let rs = self.responses(x)?;
         let refs: Vec<&Response> = rs.iter().collect();
         self.objective.scores(&refs)
+    }
+}
+
+/// The reflex's shared parameters.
+const REFLEX_SHARED: [&str; 3] = ["stim_max", "delta_eps_lim", "tau"];
+
+/// A smoothed stretch reflex, used only by the global phases of a reflex
+/// calibration: `Stim_i = Stim_init,i + (Stim_max - Stim_init,i) s(eps_i(t -
+/// tau))` with `s(e) = (1 + tanh((e - delta_eps_lim) / w)) / 2`, which tends
+/// to the exact on/off law (`collic_control::Reflex`) as `w -> 0`. The exact
+/// law, sampled once per RK4 step, makes the cost piecewise constant (a
+/// switching instant moves in whole steps) and flat wherever the threshold
+/// is never reached; the smooth one makes the cost continuous in all three
+/// parameters and gives the threshold a slope above the strains reached.
+/// The final local search and the reported cost always use the exact law.
+#[derive(Debug, Clone)]
+pub struct SmoothReflex {
+    stim_init: Vec<f64>,
+    stim_max: f64,
+    threshold: f64,
+    tau: f64,
+    width: f64,
+}
+
+impl SmoothReflex {
+    /// From a parameter map (missing values: the schema defaults), the
+    /// settling stimulation and the strain width `width` (> 0).
+    pub fn new(params: &BTreeMap<String, f64>, stim_init: &[f64], width: f64) -> SmoothReflex {
+        let specs = schema(ControllerKind::Reflex);
+        let get = |n: &str| {
+            params
+                .get(n)
+                .copied()
+                .or_else(|| specs.iter().find(|s| s.name == n).map(|s| s.default))
+                .unwrap_or(0.0)
+        };
+        SmoothReflex {
+            stim_init: stim_init.to_vec(),
+            stim_max: get("stim_max"),
+            threshold: get("delta_eps_lim"),
+            tau: get("tau"),
+            width: width.max(1e-12),
+        }
+    }
+}
+
+impl Controller for SmoothReflex {
+    fn excite(&mut self, _t: f64, s: &Sensors<'_>, u: &mut [f64]) {
+        for (i, ui) in u.iter_mut().enumerate() {
+            let e = s.muscle_strain(i, self.tau);
+            let on = 0.5 * (1.0 + ((e - self.threshold) / self.width).tanh());
+            let si = self.stim_init.get(i).copied().unwrap_or(0.0);
+            *ui = si + (self.stim_max - si) * on;
+        }
+    }
+    fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
+        let _ = model;
+        Ok(())
+    }
+    fn max_delay(&self) -> f64 {
+        self.tau
     }
 }
 
@@ -463,6 +577,7 @@ pub struct Evaluator<'p> {
     cancel: Option<&'p AtomicBool>,
     fidelity: Fidelity,
     corrections: Option<Signals>,
+    smoothing: Option<f64>,
 }
 
 impl<'p> Evaluator<'p> {
@@ -476,6 +591,7 @@ impl<'p> Evaluator<'p> {
             problem,
             fidelity,
             corrections: None,
+            smoothing: None,
             count: AtomicUsize::new(0),
             diverged: AtomicUsize::new(0),
             outside: AtomicUsize::new(0),
@@ -487,6 +603,13 @@ impl<'p> Evaluator<'p> {
     /// (output space mapping).
     pub fn with_corrections(mut self, corrections: Signals) -> Evaluator<'p> {
         self.corrections = Some(corrections);
+        self
+    }
+
+    /// Evaluate the reflex with the smooth law of strain width `w`
+    /// ([`SmoothReflex`]); no effect for other controllers.
+    pub fn with_smoothing(mut self, w: f64) -> Evaluator<'p> {
+        self.smoothing = (w > 0.0).then_some(w);
         self
     }
 
@@ -522,7 +645,8 @@ impl BatchCost for Evaluator<'_> {
                         self.diverged.fetch_add(1, Ordering::Relaxed);
                         return Some(p.objective.penalty);
                     };
-                    let (c, div) = p.cost_corrected(w, &x, self.corrections.as_ref());
+                    let (c, div) =
+                        p.cost_smoothed(w, &x, self.corrections.as_ref(), self.smoothing);
                     if div {
                         self.diverged.fetch_add(1, Ordering::Relaxed);
                     }
@@ -551,6 +675,10 @@ pub enum LocalMethod {
     /// reflex), whose cost is piecewise constant at the scale of one time
     /// step, so finite-difference gradients are meaningless.
     Pattern,
+    /// Nelder–Mead simplex ([`nelder_mead`]): derivative-free like the
+    /// compass search but follows rotated valleys; with the fine step it
+    /// is run from several distinct candidates (`fine_starts`).
+    Simplex,
 }
 
 impl LocalMethod {
@@ -558,7 +686,7 @@ impl LocalMethod {
     /// switching `reflex`, gradients otherwise.
     pub fn for_controller(kind: ControllerKind) -> LocalMethod {
         match kind {
-            ControllerKind::Reflex => LocalMethod::Pattern,
+            ControllerKind::Reflex => LocalMethod::Simplex,
             _ => LocalMethod::Gradient,
         }
     }
@@ -589,6 +717,28 @@ pub struct CalibrationOptions {
     /// Passes of output space mapping before the fine refinement (0: none;
     /// use 0 when the search and fine steps are equal).
     pub space_mapping_iterations: usize,
+    /// Strain width of the smoothed reflex ([`SmoothReflex`]) used by the
+    /// swarm and the multi-start searches of a `reflex` calibration (0:
+    /// the exact law throughout). The fine phase always uses the exact law.
+    #[serde(default)]
+    pub smoothing: f64,
+    /// With [`LocalMethod::Simplex`]: fine-step searches from this many of
+    /// the best distinct multi-start results (at least 1).
+    #[serde(default = "one")]
+    pub fine_starts: usize,
+    /// MSE objectives: stop polishing once the fine cost is at or below
+    /// this fraction of the targets' mean square (the weighted cost of a
+    /// zero signal). At the default 1e-7 the `dil-braking` head x (mean
+    /// square about 600 mm^2) stops at 6e-5 mm^2, a residual of 0.008 mm
+    /// rms, far below any measurement noise; a noisy trace never gets
+    /// there, so the noisy fit is unchanged. 0: polish until the other
+    /// tolerances stop.
+    #[serde(default)]
+    pub polish_tolerance: f64,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for CalibrationOptions {
@@ -603,6 +753,9 @@ impl Default for CalibrationOptions {
             start_iterations: 6,
             space_mapping_iterations: 4,
             local_method: LocalMethod::Gradient,
+            smoothing: 0.0,
+            fine_starts: 1,
+            polish_tolerance: 1e-7,
         }
     }
 }
@@ -696,6 +849,22 @@ pub struct FitHistory {
     pub space_mapping: Vec<Vec<RefineStep>>,
     /// Every refinement iteration (fine step).
     pub refinement: Vec<RefineStep>,
+}
+
+/// Weighted mean square of the MSE targets (the cost of a zero signal).
+fn signal_power(problem: &Problem) -> f64 {
+    let zeros: Signals = problem
+        .objective
+        .cases
+        .iter()
+        .map(|c| {
+            c.targets
+                .iter()
+                .map(|t| vec![0.0; t.values.len()])
+                .collect()
+        })
+        .collect();
+    problem.objective.cost_of_signals(&zeros)
 }
 
 /// The `k` best evaluated points of the PSO history that lie at least
@@ -797,9 +966,33 @@ pub fn calibrate(
 ) -> Result<Fit, FitError> {
     opts.pso.validate()?;
     let start = Instant::now();
-    let evs = Evaluator::new(problem, Fidelity::Search, cancel);
+    let smoothing = if problem.can_smooth() {
+        opts.smoothing
+    } else {
+        0.0
+    };
+    let evs = Evaluator::new(problem, Fidelity::Search, cancel).with_smoothing(smoothing);
     let evf = Evaluator::new(problem, Fidelity::Fine, cancel);
     let bounds = problem.bounds();
+    // Stop polishing far below any meaningful cost (MSE only).
+    let target = match problem.objective.metric {
+        crate::objective::Metric::Mse => opts.polish_tolerance.max(0.0) * signal_power(problem),
+        _ => 0.0,
+    };
+    let refine_opts = RefineOptions {
+        target_cost: opts.refine.target_cost.max(target),
+        ..opts.refine.clone()
+    };
+    // Per-axis simplex steps (unit cube of the bounds): `frac` of the
+    // value's distance from the lower bound, at least 2 % of the width.
+    let rel_steps = |x: &[f64], frac: f64| -> Vec<f64> {
+        (0..x.len())
+            .map(|i| {
+                let w = bounds.width(i);
+                frac * ((x[i] - bounds.lo()[i]).abs() / w).max(0.02)
+            })
+            .collect()
+    };
     // The swarm's box: the reflex threshold is capped just above its
     // passive plateau (see [`Problem::reflex_plateau`]); the local
     // searches and the refinement use the full bounds.
@@ -877,7 +1070,33 @@ pub fn calibrate(
                 opts.start_iterations * 4,
                 start,
             ),
+            LocalMethod::Simplex => nelder_mead(
+                &evs,
+                bounds,
+                x0,
+                *c0,
+                &rel_steps(x0, 0.2),
+                0.02,
+                opts.start_iterations * 4,
+                f64::NEG_INFINITY,
+                start,
+            ),
         });
+    }
+    if let Some(f) = progress {
+        if let Some(best) = local
+            .iter()
+            .min_by(|a, b| a.best_cost.total_cmp(&b.best_cost))
+        {
+            f(&crate::optim::Progress {
+                phase: "local",
+                generation: local.len(),
+                evaluations: evs.evaluations(),
+                best_cost: best.best_cost,
+                best_params: &best.best,
+                elapsed_s: start.elapsed().as_secs_f64(),
+            });
+        }
     }
     let (x_start, _) = local
         .iter()
@@ -896,7 +1115,7 @@ pub fn calibrate(
     let mut n_map_fine = 0;
     if !cancelled() {
         for _ in 0..opts.space_mapping_iterations {
-            if cancelled() {
+            if cancelled() || f_cur.is_some_and(|f| f <= target) {
                 break;
             }
             let (Ok(sf), Ok(sc)) = (
@@ -919,7 +1138,9 @@ pub fn calibrate(
                         .collect()
                 })
                 .collect();
-            let evc = Evaluator::new(problem, Fidelity::Search, cancel).with_corrections(corr);
+            let evc = Evaluator::new(problem, Fidelity::Search, cancel)
+                .with_smoothing(smoothing)
+                .with_corrections(corr);
             let r = match opts.local_method {
                 LocalMethod::Gradient => refine(
                     &evc,
@@ -941,6 +1162,17 @@ pub fn calibrate(
                     0.01,
                     1e-4,
                     opts.start_iterations * 4,
+                    start,
+                ),
+                LocalMethod::Simplex => nelder_mead(
+                    &evc,
+                    bounds,
+                    &x_cur,
+                    fc,
+                    &rel_steps(&x_cur, 0.05),
+                    0.05,
+                    opts.start_iterations * 4,
+                    f64::NEG_INFINITY,
                     start,
                 ),
             };
@@ -970,6 +1202,7 @@ pub fn calibrate(
     } else {
         evf.costs(std::slice::from_ref(&x_start))[0]
     };
+    let mut fine_runs: Vec<RefineResult> = vec![];
     let r = match f0 {
         Some(f0) if opts.local_method == LocalMethod::Pattern => pattern_search(
             &evf,
@@ -981,7 +1214,91 @@ pub fn calibrate(
             opts.refine.max_iterations,
             start,
         ),
-        Some(f0) => refine(&evf, bounds, &x_start, f0, &opts.refine, start, progress),
+        Some(f0) if opts.local_method == LocalMethod::Simplex => {
+            // Fine, exact-law simplex searches from the best distinct
+            // candidates (the best multi-start results by their search-step
+            // cost, the point reached so far first).
+            let mut cands: Vec<(Vec<f64>, Option<f64>)> = vec![(x_start.clone(), Some(f0))];
+            let mut ranked: Vec<&RefineResult> = local.iter().collect();
+            ranked.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+            for l in ranked {
+                if cands.len() >= opts.fine_starts.max(1) {
+                    break;
+                }
+                let u = map.to_u(&l.best);
+                let far = cands.iter().all(|(c, _)| {
+                    let v = map.to_u(c);
+                    u.iter()
+                        .zip(&v)
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum::<f64>()
+                        .sqrt()
+                        >= 0.25 * opts.start_radius
+                });
+                if far {
+                    cands.push((l.best.clone(), None));
+                }
+            }
+            let missing: Vec<Vec<f64>> = cands
+                .iter()
+                .filter(|(_, c)| c.is_none())
+                .map(|(x, _)| x.clone())
+                .collect();
+            let mut fc = evf.costs(&missing).into_iter();
+            for (_, c) in cands.iter_mut().filter(|(_, c)| c.is_none()) {
+                *c = fc.next().flatten();
+            }
+            for (x0, c0) in &cands {
+                let Some(c0) = *c0 else { continue };
+                if cancelled() {
+                    break;
+                }
+                if fine_runs.iter().any(|r| r.best_cost <= target) {
+                    break;
+                }
+                fine_runs.push(nelder_mead(
+                    &evf,
+                    bounds,
+                    x0,
+                    c0,
+                    &rel_steps(x0, 0.03),
+                    0.02,
+                    opts.refine.max_iterations,
+                    target,
+                    start,
+                ));
+                if let Some(f) = progress {
+                    if let Some(r) = fine_runs.last() {
+                        f(&crate::optim::Progress {
+                            phase: "fine",
+                            generation: fine_runs.len(),
+                            evaluations: evs.evaluations() + evf.evaluations(),
+                            best_cost: r.best_cost,
+                            best_params: &r.best,
+                            elapsed_s: start.elapsed().as_secs_f64(),
+                        });
+                    }
+                }
+            }
+            let best = (0..fine_runs.len())
+                .min_by(|&a, &b| fine_runs[a].best_cost.total_cmp(&fine_runs[b].best_cost));
+            match best {
+                Some(k) => fine_runs.swap_remove(k),
+                None => refine(
+                    &evf,
+                    bounds,
+                    &x_start,
+                    f0,
+                    &RefineOptions {
+                        max_iterations: 0,
+                        ..opts.refine.clone()
+                    },
+                    start,
+                    progress,
+                ),
+            }
+        }
+        Some(f0) => refine(&evf, bounds, &x_start, f0, &refine_opts, start, progress),
         None => refine(
             &evf,
             bounds,
@@ -1118,7 +1435,11 @@ pub fn calibrate(
         threads: rayon::current_num_threads(),
         history: FitHistory {
             generations: p.generations,
-            local_searches: local.into_iter().map(|l| l.steps).collect(),
+            local_searches: local
+                .into_iter()
+                .chain(fine_runs)
+                .map(|l| l.steps)
+                .collect(),
             space_mapping: mapping,
             refinement: r.steps,
         },

@@ -30,8 +30,9 @@ use collic_control::scenario::Window;
 use collic_control::{ControllerKind, Scenario};
 use collic_sim::statics::{settle, SettleOptions};
 use collic_sim::SimModel;
+use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
@@ -455,20 +456,42 @@ pub fn build_problem(args: &CalibrateArgs) -> Result<(Problem, CalibrationOption
         sim_dt,
         Some(args.search_dt),
     )?;
-    // The switching reflex's cost is piecewise constant with many small
-    // basins, on which the default stall test ends the swarm early: more
-    // generations before a stall counts, and more local searches from
-    // distinct points of the swarm history.
-    let on_off = LocalMethod::for_controller(kind) == LocalMethod::Pattern;
+    // The switching reflex: its exact cost is piecewise constant with
+    // many small basins, so the swarm and the multi-start simplex searches
+    // use the smoothed law (see `SmoothReflex`), the stall test waits
+    // longer, and the exact-law fine simplex runs from several candidates;
+    // no space mapping (the smoothed coarse model is not a step-size
+    // perturbation of the fine one).
+    let on_off = LocalMethod::for_controller(kind) == LocalMethod::Simplex;
     let defaults = CalibrationOptions::default();
     let opts = CalibrationOptions {
-        starts: if on_off { 8 } else { defaults.starts },
+        starts: if on_off {
+            REFLEX_STARTS
+        } else {
+            defaults.starts
+        },
+        smoothing: if on_off { REFLEX_SMOOTHING } else { 0.0 },
+        fine_starts: if on_off { REFLEX_FINE_STARTS } else { 1 },
+        start_iterations: if on_off {
+            REFLEX_START_ITERATIONS
+        } else {
+            defaults.start_iterations
+        },
+        space_mapping_iterations: if on_off {
+            0
+        } else {
+            defaults.space_mapping_iterations
+        },
         pso: PsoOptions {
             swarm: SwarmSize::new(args.swarm)?,
-            max_generations: args.generations,
+            max_generations: if on_off {
+                args.generations.min(REFLEX_MAX_GENERATIONS)
+            } else {
+                args.generations
+            },
             max_evaluations: args.max_evaluations,
             stall_generations: if on_off {
-                args.stall.max(15)
+                args.stall.max(REFLEX_STALL)
             } else {
                 args.stall
             },
@@ -487,6 +510,21 @@ pub fn build_problem(args: &CalibrateArgs) -> Result<(Problem, CalibrationOption
     Ok((problem, opts))
 }
 
+/// Multi-start simplex searches of a reflex calibration.
+pub const REFLEX_STARTS: usize = 4;
+/// Generations before the reflex swarm counts as stalled (at least).
+pub const REFLEX_STALL: usize = 12;
+/// Largest number of generations of the reflex swarm (the smoothed cost
+/// keeps improving slowly along its curved valley; the multi-start
+/// simplex searches finish the descent).
+pub const REFLEX_MAX_GENERATIONS: usize = 45;
+/// Iterations of each multi-start simplex search (times 4).
+pub const REFLEX_START_ITERATIONS: usize = 10;
+/// Strain width of the smoothed reflex in the global phases.
+pub const REFLEX_SMOOTHING: f64 = 3e-3;
+/// Exact-law fine simplex searches of a reflex calibration.
+pub const REFLEX_FINE_STARTS: usize = 1;
+
 fn describe(sc: &Scenario) -> String {
     match sc.description.split('`').nth(1) {
         Some(src) if sc.name == "nbdl-frontal" => format!("{} {src}", sc.name),
@@ -498,36 +536,66 @@ fn describe(sc: &Scenario) -> String {
 /// terminal, write the fit JSON (and SVG plots with `--plot`), print a summary.
 pub fn run_calibrate(args: CalibrateArgs) -> Result<ExitCode> {
     let (problem, opts) = build_problem(&args)?;
-    let show = !args.quiet && std::io::stderr().is_terminal();
     let names: Vec<String> = problem.free.iter().map(|f| f.name.clone()).collect();
-    let bar = |p: &Progress<'_>| {
+    let line = |p: &Progress<'_>| {
         let params: Vec<String> = names
             .iter()
             .zip(p.best_params)
             .map(|(n, v)| format!("{n}={v:.4}"))
             .collect();
-        let mut e = std::io::stderr().lock();
-        let _ = write!(
-            e,
-            "\r\x1b[2K{} {:>3} | {:>5} sims | best {:.5e} | {} | {:.1} s",
-            p.phase,
-            p.generation,
+        format!(
+            "{:>5} sims | best {:.5e} | {}",
             p.evaluations,
             p.best_cost,
-            params.join(" "),
+            params.join(" ")
+        )
+    };
+    // A progress bar on a terminal; one plain line per report otherwise
+    // (logs, pipes); nothing with --quiet.
+    let tty = std::io::stderr().is_terminal();
+    let bar = (!args.quiet && tty).then(|| {
+        let b = ProgressBar::new(opts.pso.max_generations as u64);
+        let style = ProgressStyle::with_template(
+            "{spinner} {prefix:>6} [{bar:24}] {pos:>3}/{len:3} {msg} [{elapsed}]",
+        )
+        .map(|s| s.progress_chars("=> "))
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
+        b.set_style(style);
+        b.set_prefix("pso");
+        b.enable_steady_tick(std::time::Duration::from_millis(200));
+        b
+    });
+    let report = |p: &Progress<'_>| match &bar {
+        Some(b) => {
+            if b.prefix() != p.phase {
+                b.set_prefix(p.phase.to_string());
+                let len = match p.phase {
+                    "pso" => opts.pso.max_generations,
+                    "refine" => opts.refine.max_iterations,
+                    _ => opts.starts.max(opts.fine_starts).max(1),
+                };
+                b.set_length(len as u64);
+            }
+            b.set_position(p.generation as u64);
+            b.set_message(line(p));
+        }
+        None => eprintln!(
+            "{} {} | {} | {:.1} s",
+            p.phase,
+            p.generation,
+            line(p),
             p.elapsed_s
-        );
-        let _ = e.flush();
+        ),
     };
     let cancel = AtomicBool::new(false);
     let fit = calibrate(
         &problem,
         &opts,
         Some(&cancel),
-        if show { Some(&bar) } else { None },
+        if args.quiet { None } else { Some(&report) },
     )?;
-    if show {
-        eprintln!();
+    if let Some(b) = &bar {
+        b.finish_and_clear();
     }
     write_fit(&fit, &args.output)?;
     if let Some(dir) = &args.plot {

@@ -345,6 +345,9 @@ pub struct RefineOptions {
     pub line_search_batch: usize,
     /// Batches tried before the line search gives up.
     pub line_search_rounds: usize,
+    /// Stop as soon as the cost is at or below this (0: never).
+    #[serde(default)]
+    pub target_cost: f64,
 }
 
 impl Default for RefineOptions {
@@ -356,6 +359,7 @@ impl Default for RefineOptions {
             function_tolerance: 1e-7,
             line_search_batch: 2,
             line_search_rounds: 5,
+            target_cost: 0.0,
         }
     }
 }
@@ -373,7 +377,8 @@ pub trait BatchCost: Sync {
 /// What a progress callback receives.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Progress<'a> {
-    /// `pso` or `refine`.
+    /// `pso`, `local` (after the multi-start searches), `fine` (after each
+    /// fine simplex search) or `refine`.
     pub phase: &'static str,
     /// Generation (PSO) or iteration (refinement).
     pub generation: usize,
@@ -429,6 +434,8 @@ pub enum Stop {
     Cancelled,
     /// Phase disabled.
     Disabled,
+    /// The cost reached the requested target (far below any meaningful level).
+    TargetCost,
 }
 
 /// Result of [`pso`].
@@ -761,6 +768,10 @@ pub fn refine(
     let mut stop = Stop::MaxGenerations;
     let batch = opts.line_search_batch.max(1);
     for it in 1..=opts.max_iterations {
+        if fz <= opts.target_cost {
+            stop = Stop::TargetCost;
+            break;
+        }
         let Some(g) = fd_gradient(f, bounds, &z, fz, h) else {
             stop = Stop::Cancelled;
             break;
@@ -1175,5 +1186,180 @@ mod tests {
         assert!(SwarmSize::new(MAX_SWARM + 1).is_err());
         assert!(Bounds::new(vec![1.0], vec![1.0], &["a".into()]).is_err());
         assert!(Bounds::new(vec![f64::NAN], vec![1.0], &["a".into()]).is_err());
+    }
+}
+
+/// Bounded Nelder–Mead simplex search in the unit-cube coordinates of
+/// `bounds`, for costs without useful derivatives (on/off controllers):
+/// unlike [`pattern_search`] it adapts the simplex to rotated, curved
+/// valleys (parameters trading against each other). Each iteration
+/// evaluates the reflection, expansion and both contractions of the worst
+/// vertex as one parallel batch (clamped to the cube) and applies the
+/// standard rules (coefficients 1, 2, 1/2, shrink 1/2). The initial simplex
+/// is `z0` plus `step[i]` along each axis `i` (unit-cube units; minus
+/// where that leaves the cube). Stops when the simplex is smaller than
+/// `min_size` times the initial steps (largest coordinate distance from
+/// the best vertex, per axis), when the best cost reaches `target`, or
+/// after `max_iterations`; a simplex that collapsed restarts once from the
+/// best vertex with a quarter of the initial steps (the usual remedy for a
+/// simplex stuck on a plateau edge). Every evaluated point lies in the
+/// bounds.
+#[allow(clippy::too_many_arguments)]
+pub fn nelder_mead(
+    f: &dyn BatchCost,
+    bounds: &Bounds,
+    x0: &[f64],
+    f0: f64,
+    step: &[f64],
+    min_size: f64,
+    max_iterations: usize,
+    target: f64,
+    start: Instant,
+) -> RefineResult {
+    let d = bounds.dim();
+    let mut best_z = bounds.to_unit(x0);
+    let mut best_f = f0;
+    let mut steps = vec![RefineStep {
+        iteration: 0,
+        params: bounds.from_unit(&best_z),
+        cost: best_f,
+        projected_gradient: f64::NAN,
+        step_length: step.iter().cloned().fold(0.0, f64::max),
+        evaluations: f.evaluations(),
+        elapsed_s: start.elapsed().as_secs_f64(),
+    }];
+    let mut stop = Stop::MaxGenerations;
+    let mut it = 0;
+    let step: Vec<f64> = (0..d)
+        .map(|i| step.get(i).copied().unwrap_or(0.05).clamp(1e-9, 0.5))
+        .collect();
+    let clamp = |z: &mut Vec<f64>| z.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
+    'restarts: for (round, shrink) in [1.0, 0.25].into_iter().enumerate() {
+        if best_f <= target || it >= max_iterations {
+            break;
+        }
+        let mut simplex: Vec<(Vec<f64>, f64)> = vec![(best_z.clone(), best_f)];
+        let mut verts = vec![];
+        for i in 0..d {
+            let mut v = best_z.clone();
+            let s = shrink * step[i];
+            v[i] = if v[i] + s <= 1.0 { v[i] + s } else { v[i] - s };
+            clamp(&mut v);
+            verts.push(v);
+        }
+        let pts: Vec<Vec<f64>> = verts.iter().map(|v| bounds.from_unit(v)).collect();
+        let cs = f.costs(&pts);
+        for (v, c) in verts.into_iter().zip(cs) {
+            let Some(c) = c else {
+                stop = Stop::Cancelled;
+                break 'restarts;
+            };
+            simplex.push((v, c));
+        }
+        loop {
+            simplex.sort_by(|a, b| a.1.total_cmp(&b.1));
+            if simplex[0].1 < best_f {
+                best_f = simplex[0].1;
+                best_z = simplex[0].0.clone();
+            }
+            let size = simplex[1..]
+                .iter()
+                .map(|(v, _)| {
+                    v.iter()
+                        .zip(&simplex[0].0)
+                        .zip(&step)
+                        .map(|((a, b), s)| (a - b).abs() / s)
+                        .fold(0.0, f64::max)
+                })
+                .fold(0.0, f64::max);
+            if best_f <= target {
+                stop = Stop::TargetCost;
+                break 'restarts;
+            }
+            if size < min_size {
+                stop = Stop::FunctionTolerance;
+                if round == 0 {
+                    continue 'restarts;
+                }
+                break 'restarts;
+            }
+            if it >= max_iterations {
+                stop = Stop::MaxGenerations;
+                break 'restarts;
+            }
+            it += 1;
+            let worst = simplex[d].clone();
+            let centroid: Vec<f64> = (0..d)
+                .map(|k| simplex[..d].iter().map(|(v, _)| v[k]).sum::<f64>() / d as f64)
+                .collect();
+            let along = |a: f64| {
+                let mut p: Vec<f64> = (0..d)
+                    .map(|k| centroid[k] + a * (centroid[k] - worst.0[k]))
+                    .collect();
+                clamp(&mut p);
+                p
+            };
+            let trial = [along(1.0), along(2.0), along(0.5), along(-0.5)];
+            let pts: Vec<Vec<f64>> = trial.iter().map(|v| bounds.from_unit(v)).collect();
+            let cs = f.costs(&pts);
+            if cs.iter().any(|c| c.is_none()) {
+                stop = Stop::Cancelled;
+                break 'restarts;
+            }
+            let c: Vec<f64> = cs.into_iter().flatten().collect();
+            let (fr, fe, foc, fic) = (c[0], c[1], c[2], c[3]);
+            let (f_best, f_second) = (simplex[0].1, simplex[d - 1].1);
+            let replace = if fr < f_best {
+                Some(if fe < fr { (1, fe) } else { (0, fr) })
+            } else if fr < f_second {
+                Some((0, fr))
+            } else if fr < worst.1 {
+                (foc <= fr).then_some((2, foc))
+            } else {
+                (fic < worst.1).then_some((3, fic))
+            };
+            match replace {
+                Some((k, fk)) => simplex[d] = (trial[k].clone(), fk),
+                None => {
+                    let b = simplex[0].0.clone();
+                    let shrunk: Vec<Vec<f64>> = simplex[1..]
+                        .iter()
+                        .map(|(v, _)| v.iter().zip(&b).map(|(p, q)| q + 0.5 * (p - q)).collect())
+                        .collect();
+                    let pts: Vec<Vec<f64>> = shrunk.iter().map(|v| bounds.from_unit(v)).collect();
+                    let cs = f.costs(&pts);
+                    if cs.iter().any(|c| c.is_none()) {
+                        stop = Stop::Cancelled;
+                        break 'restarts;
+                    }
+                    for (slot, (v, c)) in simplex[1..]
+                        .iter_mut()
+                        .zip(shrunk.into_iter().zip(cs.into_iter().flatten()))
+                    {
+                        *slot = (v, c);
+                    }
+                }
+            }
+            let cur = simplex
+                .iter()
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(v, c)| (v.clone(), *c))
+                .unwrap_or((best_z.clone(), best_f));
+            steps.push(RefineStep {
+                iteration: it,
+                params: bounds.from_unit(if cur.1 < best_f { &cur.0 } else { &best_z }),
+                cost: cur.1.min(best_f),
+                projected_gradient: f64::NAN,
+                step_length: size,
+                evaluations: f.evaluations(),
+                elapsed_s: start.elapsed().as_secs_f64(),
+            });
+        }
+    }
+    RefineResult {
+        best: bounds.from_unit(&best_z),
+        best_cost: best_f,
+        steps,
+        stop,
     }
 }

@@ -30,7 +30,13 @@ pub const REFLEX_TRUTH: [(&str, f64); 3] = [
     ("tau", 0.1084),
 ];
 
-fn synth(controller: &str, truth: &[(&str, f64)], noise: f64, name: &str) -> PathBuf {
+/// A second reflex subject inside the schema bounds, away from Table 1
+/// (stronger, later-firing, faster reflex).
+pub const REFLEX_SUBJECT2: [(&str, f64); 3] =
+    [("stim_max", 0.13), ("delta_eps_lim", 0.025), ("tau", 0.07)];
+
+/// Synthesise a `dil-braking` trace (noise seed 7) into the scratch folder.
+pub fn synth(controller: &str, truth: &[(&str, f64)], noise: f64, name: &str) -> PathBuf {
     let out = scratch().join(name);
     run_synth(SynthArgs {
         scenario: "dil-braking".into(),
@@ -62,10 +68,16 @@ pub fn pd_noisy() -> &'static PathBuf {
     T.get_or_init(|| synth("pd", &PD_TRUTH, 0.5, "pd-noisy.csv"))
 }
 
-/// Noise-free reflex trace.
+/// Noise-free reflex trace (Table 1).
 pub fn reflex_clean() -> &'static PathBuf {
     static T: OnceLock<PathBuf> = OnceLock::new();
     T.get_or_init(|| synth("reflex", &REFLEX_TRUTH, 0.0, "reflex-clean.csv"))
+}
+
+/// Reflex trace of [`REFLEX_SUBJECT2`] with 0.5 mm noise.
+pub fn reflex_subject2_noisy() -> &'static PathBuf {
+    static T: OnceLock<PathBuf> = OnceLock::new();
+    T.get_or_init(|| synth("reflex", &REFLEX_SUBJECT2, 0.5, "reflex-s2-noisy.csv"))
 }
 
 /// Default calibrate arguments for `dil-braking`.
