@@ -1118,77 +1118,6 @@ pub fn spd_inverse(a: &[Vec<f64>]) -> Option<Vec<Vec<f64>>> {
     Some(inv)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use std::sync::atomic::{AtomicUsize, Ordering};
-
-    struct Quad {
-        n: AtomicUsize,
-        bounds: Bounds,
-        outside: AtomicUsize,
-    }
-    impl BatchCost for Quad {
-        fn costs(&self, xs: &[Vec<f64>]) -> Vec<Option<f64>> {
-            self.n.fetch_add(xs.len(), Ordering::SeqCst);
-            xs.iter()
-                .map(|x| {
-                    if !self.bounds.contains(x) {
-                        self.outside.fetch_add(1, Ordering::SeqCst);
-                    }
-                    // minimum at (2, -1) outside the box in x[1] (box x1 >= 0)
-                    Some((x[0] - 2.0).powi(2) + 10.0 * (x[1] + 1.0).powi(2) + x[0] * x[1])
-                })
-                .collect()
-        }
-        fn evaluations(&self) -> usize {
-            self.n.load(Ordering::SeqCst)
-        }
-        fn cancelled(&self) -> bool {
-            false
-        }
-    }
-
-    #[test]
-    fn pso_and_refine_stay_in_bounds_and_find_the_constrained_minimum() {
-        let b = Bounds::new(vec![-5.0, 0.0], vec![5.0, 5.0], &[]).unwrap();
-        let q = Quad {
-            n: AtomicUsize::new(0),
-            bounds: b.clone(),
-            outside: AtomicUsize::new(0),
-        };
-        let t = Instant::now();
-        let p = pso(&q, &b, &PsoOptions::default(), 3, t, None).unwrap();
-        let r = refine(
-            &q,
-            &b,
-            &p.best,
-            p.best_cost,
-            &RefineOptions::default(),
-            t,
-            None,
-        );
-        assert_eq!(q.outside.load(Ordering::SeqCst), 0);
-        // constrained minimum: x1 = 0, x0 = 2
-        assert!((r.best[0] - 2.0).abs() < 1e-3, "{:?}", r.best);
-        assert!(r.best[1].abs() < 1e-9, "{:?}", r.best);
-        let (h, _, _) = fd_hessian(&q, &b, &r.best, 1e-3).unwrap();
-        assert!((h[0][0] - 2.0).abs() < 1e-4 && (h[1][1] - 20.0).abs() < 1e-3);
-        assert!((h[0][1] - 1.0).abs() < 1e-4);
-        assert_eq!(q.outside.load(Ordering::SeqCst), 0);
-        let inv = spd_inverse(&h).unwrap();
-        assert!((inv[0][0] * h[0][0] + inv[0][1] * h[1][0] - 1.0).abs() < 1e-9);
-    }
-
-    #[test]
-    fn bad_settings_are_errors() {
-        assert!(SwarmSize::new(0).is_err());
-        assert!(SwarmSize::new(MAX_SWARM + 1).is_err());
-        assert!(Bounds::new(vec![1.0], vec![1.0], &["a".into()]).is_err());
-        assert!(Bounds::new(vec![f64::NAN], vec![1.0], &["a".into()]).is_err());
-    }
-}
-
 /// Bounded Nelder–Mead simplex search in the unit-cube coordinates of
 /// `bounds`, for costs without useful derivatives (on/off controllers):
 /// unlike [`pattern_search`] it adapts the simplex to rotated, curved
@@ -1361,5 +1290,132 @@ pub fn nelder_mead(
         best_cost: best_f,
         steps,
         stop,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    struct Quad {
+        n: AtomicUsize,
+        bounds: Bounds,
+        outside: AtomicUsize,
+    }
+    impl BatchCost for Quad {
+        fn costs(&self, xs: &[Vec<f64>]) -> Vec<Option<f64>> {
+            self.n.fetch_add(xs.len(), Ordering::SeqCst);
+            xs.iter()
+                .map(|x| {
+                    if !self.bounds.contains(x) {
+                        self.outside.fetch_add(1, Ordering::SeqCst);
+                    }
+                    // minimum at (2, -1) outside the box in x[1] (box x1 >= 0)
+                    Some((x[0] - 2.0).powi(2) + 10.0 * (x[1] + 1.0).powi(2) + x[0] * x[1])
+                })
+                .collect()
+        }
+        fn evaluations(&self) -> usize {
+            self.n.load(Ordering::SeqCst)
+        }
+        fn cancelled(&self) -> bool {
+            false
+        }
+    }
+
+    /// A rotated, curved valley quantised to steps of 1e-4 (piecewise
+    /// constant like the exact reflex's cost): gradients are useless, the
+    /// simplex must still follow the valley and stay in the box.
+    struct Valley {
+        n: AtomicUsize,
+        bounds: Bounds,
+        outside: AtomicUsize,
+    }
+    impl BatchCost for Valley {
+        fn costs(&self, xs: &[Vec<f64>]) -> Vec<Option<f64>> {
+            self.n.fetch_add(xs.len(), Ordering::SeqCst);
+            xs.iter()
+                .map(|x| {
+                    if !self.bounds.contains(x) {
+                        self.outside.fetch_add(1, Ordering::SeqCst);
+                    }
+                    let q = |v: f64| (v / 1e-4).round() * 1e-4;
+                    let (a, b) = (q(x[0]), q(x[1]));
+                    Some(100.0 * (b - a * a).powi(2) + (1.0 - a).powi(2))
+                })
+                .collect()
+        }
+        fn evaluations(&self) -> usize {
+            self.n.load(Ordering::SeqCst)
+        }
+        fn cancelled(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn nelder_mead_follows_a_quantised_curved_valley_in_bounds() {
+        let b = Bounds::new(vec![-1.5, -0.5], vec![1.5, 1.5], &[]).unwrap();
+        let v = Valley {
+            n: AtomicUsize::new(0),
+            bounds: b.clone(),
+            outside: AtomicUsize::new(0),
+        };
+        let t = Instant::now();
+        let x0 = [-1.2, 1.0];
+        let f0 = v.costs(&[x0.to_vec()])[0].unwrap();
+        let r = nelder_mead(&v, &b, &x0, f0, &[0.1, 0.1], 1e-4, 400, 0.0, t);
+        assert_eq!(v.outside.load(Ordering::SeqCst), 0);
+        assert!(r.best_cost < 1e-4, "{} at {:?}", r.best_cost, r.best);
+        assert!((r.best[0] - 1.0).abs() < 0.02 && (r.best[1] - 1.0).abs() < 0.04);
+        // the compass search with the same budget stalls in the valley
+        let p = pattern_search(&v, &b, &x0, f0, 0.1, 1e-4, 100, t);
+        println!("simplex {} vs compass {}", r.best_cost, p.best_cost);
+        // history is monotone
+        assert!(r.steps.windows(2).all(|w| w[1].cost <= w[0].cost));
+        // a target stops it early
+        let early = nelder_mead(&v, &b, &x0, f0, &[0.1, 0.1], 1e-4, 400, 1.0, t);
+        assert_eq!(early.stop, Stop::TargetCost);
+        assert!(early.best_cost <= 1.0);
+    }
+
+    #[test]
+    fn pso_and_refine_stay_in_bounds_and_find_the_constrained_minimum() {
+        let b = Bounds::new(vec![-5.0, 0.0], vec![5.0, 5.0], &[]).unwrap();
+        let q = Quad {
+            n: AtomicUsize::new(0),
+            bounds: b.clone(),
+            outside: AtomicUsize::new(0),
+        };
+        let t = Instant::now();
+        let p = pso(&q, &b, &PsoOptions::default(), 3, t, None).unwrap();
+        let r = refine(
+            &q,
+            &b,
+            &p.best,
+            p.best_cost,
+            &RefineOptions::default(),
+            t,
+            None,
+        );
+        assert_eq!(q.outside.load(Ordering::SeqCst), 0);
+        // constrained minimum: x1 = 0, x0 = 2
+        assert!((r.best[0] - 2.0).abs() < 1e-3, "{:?}", r.best);
+        assert!(r.best[1].abs() < 1e-9, "{:?}", r.best);
+        let (h, _, _) = fd_hessian(&q, &b, &r.best, 1e-3).unwrap();
+        assert!((h[0][0] - 2.0).abs() < 1e-4 && (h[1][1] - 20.0).abs() < 1e-3);
+        assert!((h[0][1] - 1.0).abs() < 1e-4);
+        assert_eq!(q.outside.load(Ordering::SeqCst), 0);
+        let inv = spd_inverse(&h).unwrap();
+        assert!((inv[0][0] * h[0][0] + inv[0][1] * h[1][0] - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_settings_are_errors() {
+        assert!(SwarmSize::new(0).is_err());
+        assert!(SwarmSize::new(MAX_SWARM + 1).is_err());
+        assert!(Bounds::new(vec![1.0], vec![1.0], &["a".into()]).is_err());
+        assert!(Bounds::new(vec![f64::NAN], vec![1.0], &["a".into()]).is_err());
     }
 }
