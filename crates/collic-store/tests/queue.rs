@@ -1,19 +1,100 @@
-//! The durable queue and repositories of collic-store, on temporary SQLite files.
+//! The durable queue and repositories of collic-store, on both backends: a
+//! temporary SQLite file and a fresh PostgreSQL database per test (the server
+//! of `COLLIC_TEST_POSTGRES_URL`, default 127.0.0.1:5432; `COLLIC_SKIP_POSTGRES=1`
+//! skips the PostgreSQL runs, otherwise an unreachable server fails them).
 
 use std::collections::HashSet;
 use std::time::Duration;
 
+use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{
-    JobFilter, JobOutcome, JobStatus, NewJob, NewParameterSet, NewTrace, ParameterSetFilter, Store,
-    StoreError, Submitted, TraceFormat,
+    Backend, JobFilter, JobOutcome, JobStatus, NewJob, NewParameterSet, NewTrace,
+    ParameterSetFilter, Store, StoreError, Submitted, TraceFormat,
 };
 use serde_json::json;
 
-async fn store() -> (tempfile::TempDir, Store) {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let store = Store::open(&dir.path().join("t.db")).await.expect("open");
-    (dir, store)
+/// A store on a fresh database, and what to clean up after the test.
+struct Db {
+    store: Store,
+    url: String,
+    _dir: Option<tempfile::TempDir>,
+    scratch: Option<ScratchDatabase>,
 }
+
+impl Db {
+    async fn new(backend: Backend) -> Option<Self> {
+        match backend {
+            Backend::Sqlite => {
+                let dir = tempfile::tempdir().expect("tempdir");
+                let url = dir.path().join("t.db").to_string_lossy().into_owned();
+                let store = Store::connect(&url).await.expect("open");
+                Some(Self {
+                    store,
+                    url,
+                    _dir: Some(dir),
+                    scratch: None,
+                })
+            }
+            Backend::Postgres => {
+                if scratch::skip_postgres() {
+                    println!("SKIP: COLLIC_SKIP_POSTGRES=1");
+                    return None;
+                }
+                let db = ScratchDatabase::create().await.unwrap_or_else(|e| {
+                    panic!(
+                        "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
+                        scratch::admin_url()
+                    )
+                });
+                let store = Store::connect(&db.url).await.expect("connect");
+                assert_eq!(store.backend(), Backend::Postgres);
+                Some(Self {
+                    store,
+                    url: db.url.clone(),
+                    _dir: None,
+                    scratch: Some(db),
+                })
+            }
+        }
+    }
+
+    async fn finish(self) {
+        self.store.close().await;
+        if let Some(db) = self.scratch {
+            db.drop_database().await.expect("drop database");
+        }
+    }
+}
+
+/// Runs `$name(&Store)` as two tests, `$name::sqlite` and `$name::postgres`.
+macro_rules! on_both_backends {
+    ($($name:ident),* $(,)?) => {$(
+        mod $name {
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn sqlite() {
+                let db = super::Db::new(super::Backend::Sqlite).await.expect("sqlite");
+                super::$name(&db).await;
+                db.finish().await;
+            }
+            #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+            async fn postgres() {
+                let Some(db) = super::Db::new(super::Backend::Postgres).await else { return };
+                super::$name(&db).await;
+                db.finish().await;
+            }
+        }
+    )*};
+}
+
+on_both_backends!(
+    submit_is_idempotent_and_traces_are_deduplicated,
+    concurrent_claims_never_hand_out_a_job_twice,
+    expired_leases_are_requeued_with_attempts_kept_and_capped,
+    finish_writes_result_and_status_exactly_once,
+    two_workers_racing_after_expiry_commit_once,
+    cancel_queued_running_and_finished,
+    reopening_keeps_data_and_schema_drift_is_refused,
+);
 
 fn job(subject: &str, key: Option<&str>, body: &str) -> NewJob {
     NewJob {
@@ -46,9 +127,8 @@ fn pset() -> NewParameterSet {
     }
 }
 
-#[tokio::test]
-async fn submit_is_idempotent_and_traces_are_deduplicated() {
-    let (_d, s) = store().await;
+async fn submit_is_idempotent_and_traces_are_deduplicated(db: &Db) {
+    let s = &db.store;
     let a = s
         .submit_job(job("s1", Some("k"), "one"))
         .await
@@ -81,9 +161,8 @@ async fn submit_is_idempotent_and_traces_are_deduplicated() {
     );
 }
 
-#[tokio::test]
-async fn concurrent_claims_never_hand_out_a_job_twice() {
-    let (_d, s) = store().await;
+async fn concurrent_claims_never_hand_out_a_job_twice(db: &Db) {
+    let s = &db.store;
     for i in 0..20 {
         s.submit_job(job(&format!("s{i}"), None, &i.to_string()))
             .await
@@ -113,9 +192,8 @@ async fn concurrent_claims_never_hand_out_a_job_twice() {
     assert_eq!(unique.len(), 20);
 }
 
-#[tokio::test]
-async fn expired_leases_are_requeued_with_attempts_kept_and_capped() {
-    let (_d, s) = store().await;
+async fn expired_leases_are_requeued_with_attempts_kept_and_capped(db: &Db) {
+    let s = &db.store;
     let id = s
         .submit_job(job("s", None, "x"))
         .await
@@ -169,9 +247,8 @@ async fn expired_leases_are_requeued_with_attempts_kept_and_capped() {
     assert_eq!(job.error.expect("error")["code"], "attempts_exhausted");
 }
 
-#[tokio::test]
-async fn finish_writes_result_and_status_exactly_once() {
-    let (_d, s) = store().await;
+async fn finish_writes_result_and_status_exactly_once(db: &Db) {
+    let s = &db.store;
     let id = s
         .submit_job(job("s", None, "x"))
         .await
@@ -227,9 +304,8 @@ async fn finish_writes_result_and_status_exactly_once() {
     ));
 }
 
-#[tokio::test]
-async fn cancel_queued_running_and_finished() {
-    let (_d, s) = store().await;
+async fn cancel_queued_running_and_finished(db: &Db) {
+    let s = &db.store;
     let a = s
         .submit_job(job("a", None, "a"))
         .await
@@ -289,11 +365,53 @@ async fn cancel_queued_running_and_finished() {
     ));
 }
 
-#[tokio::test]
-async fn reopening_keeps_data_and_schema_drift_is_refused() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let path = dir.path().join("t.db");
-    let s = Store::open(&path).await.expect("open");
+async fn two_workers_racing_after_expiry_commit_once(db: &Db) {
+    let s = &db.store;
+    for round in 0..5 {
+        let id = s
+            .submit_job(job(&format!("race{round}"), None, &format!("r{round}")))
+            .await
+            .expect("submit")
+            .job()
+            .id
+            .clone();
+        let slow = s
+            .claim("slow", Duration::from_millis(1))
+            .await
+            .expect("claim")
+            .expect("job");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+        // The lease expired: another worker takes the job over (attempt 2).
+        let fast = s
+            .claim("fast", Duration::from_secs(30))
+            .await
+            .expect("claim")
+            .expect("expired job is claimable");
+        assert_eq!((fast.job.id.as_str(), fast.attempt), (id.as_str(), 2));
+        let (slow_ref, fast_ref) = (slow.as_ref(), fast.as_ref());
+        let (a, b) = tokio::join!(
+            s.finish(&slow_ref, JobOutcome::Succeeded(Box::new(pset()))),
+            s.finish(&fast_ref, JobOutcome::Succeeded(Box::new(pset()))),
+        );
+        assert!(matches!(a, Err(StoreError::LeaseLost { .. })), "{a:?}");
+        assert_eq!(
+            b.expect("the current holder commits").status,
+            JobStatus::Succeeded
+        );
+        let sets = s
+            .list_parameter_sets(&ParameterSetFilter {
+                job: Some(id.clone()),
+                ..Default::default()
+            })
+            .await
+            .expect("sets");
+        assert_eq!(sets.total, 1, "exactly one result for job {id}");
+        assert_eq!(sets.items[0].provenance, json!({"test": true}));
+    }
+}
+
+async fn reopening_keeps_data_and_schema_drift_is_refused(db: &Db) {
+    let s = &db.store;
     let id = s
         .submit_job(job("s", None, "x"))
         .await
@@ -308,14 +426,26 @@ async fn reopening_keeps_data_and_schema_drift_is_refused() {
     assert_eq!(imported.source, "import");
     s.close().await;
 
-    let s = Store::open(&path).await.expect("reopen");
+    let s = Store::connect(&db.url).await.expect("reopen");
     assert_eq!(s.job(&id).await.expect("job").status, JobStatus::Queued);
     // Someone edited an applied migration: the store refuses to open.
-    sqlx::query("UPDATE _sqlx_migrations SET checksum = x'00'")
-        .execute(s.pool())
-        .await
-        .expect("tamper");
+    match s.backend() {
+        Backend::Sqlite => {
+            sqlx::query("UPDATE _sqlx_migrations SET checksum = x'00'")
+                .execute(s.sqlite_pool().expect("sqlite"))
+                .await
+                .expect("tamper");
+        }
+        Backend::Postgres => {
+            sqlx::query("UPDATE _sqlx_migrations SET checksum = decode('00', 'hex')")
+                .execute(s.pg_pool().expect("postgres"))
+                .await
+                .expect("tamper");
+        }
+    }
     s.close().await;
-    let err = Store::open(&path).await.expect_err("drift must be refused");
+    let err = Store::connect(&db.url)
+        .await
+        .expect_err("drift must be refused");
     assert!(matches!(err, StoreError::Migrate(_)), "{err}");
 }
