@@ -16,13 +16,18 @@ use crate::validate::Limits;
 #[derive(Debug, Clone, Default, clap::Args, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServeArgs {
-    /// SQLite database file, created and migrated on start [default: collic.db].
+    /// Database: an SQLite file (created when missing), an `sqlite:` URL or a
+    /// `postgres://user@host/db` URL; migrated on start [default: collic.db].
     #[arg(long, env = "COLLIC_DB")]
     pub db: Option<PathBuf>,
+    /// Most pooled database connections of this process [default: 8].
+    #[arg(long, env = "COLLIC_DB_MAX_CONNECTIONS")]
+    pub db_max_connections: Option<u32>,
     /// Address to listen on; port 0 picks a free port [default: 127.0.0.1:8080].
     #[arg(long, env = "COLLIC_BIND")]
     pub bind: Option<String>,
-    /// Calibration worker threads [default: 1].
+    /// Calibration worker threads; 0 serves the API only (separate `collic
+    /// worker` processes run the jobs) [default: 1].
     #[arg(long, env = "COLLIC_WORKERS")]
     pub workers: Option<usize>,
     /// Bearer token required on every mutating route when set.
@@ -56,11 +61,58 @@ pub struct ServeArgs {
     pub config_file: Option<PathBuf>,
 }
 
+/// Arguments of `collic worker`: a process that only runs calibration jobs
+/// from a shared database (no HTTP). Also read from the same `COLLIC_*`
+/// variables and `--config` file as [`ServeArgs`].
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct WorkerArgs {
+    /// Database URL (`postgres://user@host/db`) or SQLite file shared with the
+    /// API process [default: collic.db].
+    #[arg(long, env = "COLLIC_DB")]
+    pub db: Option<PathBuf>,
+    /// Worker threads of this process, each running one job at a time [default: 1].
+    #[arg(long, env = "COLLIC_WORKERS")]
+    pub workers: Option<usize>,
+    /// Job lease in seconds (must match the API's, which reaps expired leases
+    /// too) [default: 30].
+    #[arg(long, env = "COLLIC_LEASE_SECS")]
+    pub lease_secs: Option<f64>,
+    /// Most pooled database connections of this process [default: 8].
+    #[arg(long, env = "COLLIC_DB_MAX_CONNECTIONS")]
+    pub db_max_connections: Option<u32>,
+    /// Optional JSON or YAML file with the `collic serve` keys (snake_case).
+    #[arg(long = "config", env = "COLLIC_CONFIG")]
+    pub config_file: Option<PathBuf>,
+}
+
+impl WorkerArgs {
+    /// Merges flags/env with the optional file and the defaults; at least one
+    /// worker thread.
+    pub fn resolve(&self) -> anyhow::Result<ServerConfig> {
+        let config = ServeArgs {
+            db: self.db.clone(),
+            workers: self.workers,
+            lease_secs: self.lease_secs,
+            db_max_connections: self.db_max_connections,
+            config_file: self.config_file.clone(),
+            ..Default::default()
+        }
+        .resolve()?;
+        anyhow::ensure!(
+            config.workers >= 1,
+            "--workers must be 1..=256 for a worker process, got 0"
+        );
+        Ok(config)
+    }
+}
+
 /// The resolved configuration of a server.
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
-    /// Database file.
+    /// Database file or URL (`sqlite:...`, `postgres://...`).
     pub db: PathBuf,
+    /// Connection-pool size of this process.
+    pub db_max_connections: u32,
     /// Listen address.
     pub bind: SocketAddr,
     /// Worker threads.
@@ -82,6 +134,7 @@ impl ServerConfig {
     pub fn with_db(db: impl Into<PathBuf>) -> Self {
         Self {
             db: db.into(),
+            db_max_connections: 8,
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             workers: 1,
             token: None,
@@ -123,8 +176,16 @@ impl ServeArgs {
         })?;
         let workers = self.workers.or(file.workers).unwrap_or(d.workers);
         anyhow::ensure!(
-            (1..=256).contains(&workers),
-            "--workers must be 1..=256, got {workers}"
+            (0..=256).contains(&workers),
+            "--workers must be 0..=256, got {workers}"
+        );
+        let db_max_connections = self
+            .db_max_connections
+            .or(file.db_max_connections)
+            .unwrap_or(d.db_max_connections);
+        anyhow::ensure!(
+            (1..=1000).contains(&db_max_connections),
+            "--db-max-connections must be 1..=1000, got {db_max_connections}"
         );
         let body_mb = self.body_limit_mb.or(file.body_limit_mb).unwrap_or(32);
         anyhow::ensure!(
@@ -150,6 +211,7 @@ impl ServeArgs {
         let defaults = Limits::default();
         Ok(ServerConfig {
             db: self.db.clone().or(file.db).unwrap_or(d.db),
+            db_max_connections,
             bind,
             workers,
             token,
@@ -214,8 +276,14 @@ mod tests {
             args.resolve().is_err(),
             "unknown keys in the file are errors"
         );
-        let bad = ServeArgs {
+        let api_only = ServeArgs {
             workers: Some(0),
+            db: Some("postgres://u@h/db".into()),
+            ..Default::default()
+        };
+        assert_eq!(api_only.resolve().expect("workers 0").workers, 0);
+        let bad = ServeArgs {
+            workers: Some(257),
             ..Default::default()
         };
         assert!(bad.resolve().is_err());

@@ -62,7 +62,7 @@ use anyhow::Context;
 use serde_json::Value;
 use tokio::sync::{broadcast, Semaphore};
 
-pub use config::{ServeArgs, ServerConfig};
+pub use config::{ServeArgs, ServerConfig, WorkerArgs};
 pub use error::{ApiError, PROBLEM_JSON};
 pub use routes::{app, routes};
 pub use runner::{
@@ -159,6 +159,38 @@ impl AppState {
     }
 }
 
+/// Opens the database of `config` (SQLite file or URL, or PostgreSQL URL)
+/// with its pool size, and applies the migrations.
+pub async fn open_store(config: &ServerConfig) -> anyhow::Result<Store> {
+    let url = config.db.to_string_lossy();
+    let options = collic_store::StoreOptions {
+        max_connections: config.db_max_connections,
+        ..Default::default()
+    };
+    Store::connect_with(&url, options)
+        .await
+        .with_context(|| format!("opening database {}", redact(&url)))
+}
+
+/// A database URL with its password (if any) replaced by `***`, for logs.
+pub fn redact(url: &str) -> String {
+    match (url.find("://"), url.rfind('@')) {
+        (Some(scheme), Some(at)) if at > scheme => {
+            let userinfo = &url[scheme + 3..at];
+            match userinfo.find(':') {
+                Some(colon) => format!(
+                    "{}{}:***{}",
+                    &url[..scheme + 3],
+                    &userinfo[..colon],
+                    &url[at..]
+                ),
+                None => url.to_string(),
+            }
+        }
+        _ => url.to_string(),
+    }
+}
+
 /// A bound, running service: store open, workers started, listener bound.
 pub struct Server {
     listener: tokio::net::TcpListener,
@@ -172,9 +204,7 @@ impl Server {
     /// expired, starts the worker threads and binds `config.bind`.
     /// Must be called inside a Tokio multi-thread runtime.
     pub async fn bind(config: &ServerConfig, runner: Arc<dyn JobRunner>) -> anyhow::Result<Self> {
-        let store = Store::open(&config.db)
-            .await
-            .with_context(|| format!("opening database {}", config.db.display()))?;
+        let store = open_store(config).await?;
         let recovered = store.recover_expired(collic_store::now_ms()).await?;
         if recovered != collic_store::Recovered::default() {
             log(&format!(
@@ -260,8 +290,9 @@ pub async fn serve(config: ServerConfig, runner: Arc<dyn JobRunner>) -> anyhow::
     use std::io::Write;
     let _ = std::io::stdout().flush();
     log(&format!(
-        "database {}, {} worker(s), lease {:?}, token {}",
-        config.db.display(),
+        "database {} ({}), {} worker(s), lease {:?}, token {}",
+        redact(&config.db.to_string_lossy()),
+        server.state().store().backend().as_str(),
         config.workers,
         config.lease,
         if config.token.is_some() {
@@ -288,6 +319,64 @@ pub fn run_serve(args: ServeArgs, runner: Arc<dyn JobRunner>) -> anyhow::Result<
         .build()
         .context("starting the async runtime")?;
     runtime.block_on(serve(config, runner))
+}
+
+/// Runs a worker process: `config.workers` threads claiming and running jobs
+/// from the shared database, no HTTP, until `shutdown` resolves. Then running
+/// fits are asked to stop and their jobs are given back to the queue (the
+/// interrupted attempt not counted); a fit that does not stop within `grace`
+/// keeps its lease until it expires and another worker re-runs the job.
+pub async fn run_workers_until(
+    config: &ServerConfig,
+    runner: Arc<dyn JobRunner>,
+    shutdown: impl Future<Output = ()>,
+    grace: Duration,
+) -> anyhow::Result<()> {
+    let store = open_store(config).await?;
+    let recovered = store.recover_expired(collic_store::now_ms()).await?;
+    if recovered != collic_store::Recovered::default() {
+        log(&format!(
+            "recovered jobs with expired leases: {} re-queued, {} failed, {} cancelled",
+            recovered.requeued, recovered.failed, recovered.cancelled
+        ));
+    }
+    let backend = store.backend();
+    let state = AppState::new(store, runner, config)?;
+    let workers = worker::Workers::start(state.clone(), config.workers);
+    log(&format!(
+        "worker process: database {} ({}), {} worker(s), lease {:?}",
+        redact(&config.db.to_string_lossy()),
+        backend.as_str(),
+        config.workers,
+        config.lease
+    ));
+    println!("collic worker running {} worker(s)", config.workers);
+    {
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+    }
+    shutdown.await;
+    log("worker process: shutting down, giving running jobs back");
+    workers.stop(&state, grace).await;
+    state.store().close().await;
+    Ok(())
+}
+
+/// Resolves `args` and runs a worker process on a new Tokio runtime until
+/// Ctrl-C or SIGTERM (blocking): what `collic worker` calls.
+pub fn run_worker(args: WorkerArgs, runner: Arc<dyn JobRunner>) -> anyhow::Result<()> {
+    let config = args.resolve()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(run_workers_until(
+        &config,
+        runner,
+        shutdown_signal(),
+        Duration::from_secs(10),
+    ))
 }
 
 /// Formats Unix milliseconds as RFC 3339 UTC (`2026-12-14T01:56:21.123Z`).

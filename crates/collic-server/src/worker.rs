@@ -52,7 +52,14 @@ impl Workers {
     pub(crate) fn start(state: AppState, n: usize) -> Self {
         let stop = Arc::new(AtomicBool::new(false));
         let handle = Handle::current();
-        let process = uuid::Uuid::new_v4().to_string();
+        // Lease owners read `host:pid:random/thread`, so an operator (or a test)
+        // can tell which process holds a job.
+        let host = std::env::var("HOSTNAME")
+            .ok()
+            .filter(|h| !h.is_empty() && !h.contains([':', '/']))
+            .unwrap_or_else(|| "local".into());
+        let random = uuid::Uuid::new_v4().simple().to_string();
+        let process = format!("{host}:{}:{}", std::process::id(), &random[..8]);
         let threads = (0..n)
             .filter_map(|i| {
                 let state = state.clone();

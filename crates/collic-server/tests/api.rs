@@ -1,6 +1,9 @@
 //! Integration tests of the calibration service: the real server on port 0
-//! with a temporary SQLite file, driven over HTTP. The fit is the
-//! deterministic TEST DOUBLE in `support/runner.rs`.
+//! driven over HTTP, every test on both backends (`<test>::sqlite` on a
+//! temporary SQLite file, `<test>::postgres` on a fresh PostgreSQL database
+//! from `COLLIC_TEST_POSTGRES_URL`, default 127.0.0.1:5432; set
+//! `COLLIC_SKIP_POSTGRES=1` to skip those, otherwise a missing server fails
+//! them). The fit is the deterministic TEST DOUBLE in `support/runner.rs`.
 
 mod support;
 
@@ -12,15 +15,93 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use collic_server::{Server, ServerConfig};
+use collic_store::scratch::{self, ScratchDatabase};
+use collic_store::Backend;
 use serde_json::{json, Value};
 use support::http::{multipart, req, Response};
 
 const ZERO_ID: &str = "00000000-0000-0000-0000-000000000000";
 
+/// A fresh database of one backend; a PostgreSQL one is dropped with it.
+struct TestDb {
+    url: String,
+    _dir: Option<tempfile::TempDir>,
+    scratch: Option<ScratchDatabase>,
+}
+
+impl TestDb {
+    /// `None` (after a SKIP line) for PostgreSQL with `COLLIC_SKIP_POSTGRES=1`.
+    fn new(backend: Backend) -> Option<Self> {
+        match backend {
+            Backend::Sqlite => {
+                let dir = tempfile::tempdir().expect("tempdir");
+                let url = dir.path().join("collic.db").to_string_lossy().into_owned();
+                Some(Self {
+                    url,
+                    _dir: Some(dir),
+                    scratch: None,
+                })
+            }
+            Backend::Postgres => {
+                if scratch::skip_postgres() {
+                    println!("SKIP: COLLIC_SKIP_POSTGRES=1");
+                    return None;
+                }
+                let db = ScratchDatabase::create_blocking().unwrap_or_else(|e| {
+                    panic!(
+                        "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
+                        scratch::admin_url()
+                    )
+                });
+                Some(Self {
+                    url: db.url.clone(),
+                    _dir: None,
+                    scratch: Some(db),
+                })
+            }
+        }
+    }
+}
+
+impl Drop for TestDb {
+    fn drop(&mut self) {
+        if let Some(db) = &self.scratch {
+            if let Err(e) = db.drop_blocking() {
+                eprintln!("could not drop test database {}: {e}", db.name);
+            }
+        }
+    }
+}
+
+/// Runs `$name(Backend)` as two tests, `$name::sqlite` and `$name::postgres`.
+macro_rules! on_both_backends {
+    ($($name:ident),* $(,)?) => {$(
+        mod $name {
+            #[test]
+            fn sqlite() {
+                super::$name(super::Backend::Sqlite);
+            }
+            #[test]
+            fn postgres() {
+                super::$name(super::Backend::Postgres);
+            }
+        }
+    )*};
+}
+
+on_both_backends!(
+    full_calibration_over_http_with_sse_progress,
+    kill_9_mid_job_then_restart_completes_exactly_once,
+    bad_requests_are_4xx_problems_and_server_stays_healthy,
+    openapi_document_matches_the_router,
+    cors_and_token_apply_as_configured,
+    graceful_shutdown_puts_a_running_job_back_in_the_queue,
+);
+
 /// An in-process server on its own runtime thread.
 struct TestServer {
     addr: SocketAddr,
-    _dir: tempfile::TempDir,
+    db: Option<TestDb>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -37,22 +118,22 @@ impl Drop for TestServer {
 }
 
 impl TestServer {
-    /// Stops the server gracefully and hands back its folder (with the database).
-    fn shutdown(mut self) -> tempfile::TempDir {
+    /// Stops the server gracefully and hands back its database.
+    fn shutdown(mut self) -> TestDb {
         if let Some(stop) = self.stop.take() {
             let _ = stop.send(());
         }
         if let Some(t) = self.thread.take() {
             t.join().expect("server thread");
         }
-        let dir = tempfile::tempdir().expect("tempdir");
-        std::mem::replace(&mut self._dir, dir)
+        self.db.take().expect("database")
     }
 }
 
-fn start(configure: impl FnOnce(&mut ServerConfig)) -> TestServer {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mut config = ServerConfig::with_db(dir.path().join("collic.db"));
+/// A server on a fresh database of `backend`; `None` when that backend is skipped.
+fn start(backend: Backend, configure: impl FnOnce(&mut ServerConfig)) -> Option<TestServer> {
+    let db = TestDb::new(backend)?;
+    let mut config = ServerConfig::with_db(&db.url);
     config.bind = "127.0.0.1:0".parse().expect("addr");
     config.lease = Duration::from_secs(2);
     configure(&mut config);
@@ -82,12 +163,12 @@ fn start(configure: impl FnOnce(&mut ServerConfig)) -> TestServer {
     let addr = addr_rx
         .recv_timeout(Duration::from_secs(30))
         .expect("server start");
-    TestServer {
+    Some(TestServer {
         addr,
-        _dir: dir,
+        db: Some(db),
         stop: Some(stop_tx),
         thread: Some(thread),
-    }
+    })
 }
 
 fn csv_trace(duration: f64) -> String {
@@ -290,9 +371,10 @@ fn check_response(doc: &Value, template: &str, method: &str, r: &Response) {
 
 // ---------------------------------------------------------------- tests
 
-#[test]
-fn full_calibration_over_http_with_sse_progress() {
-    let server = start(|_| {});
+fn full_calibration_over_http_with_sse_progress(backend: Backend) {
+    let Some(server) = start(backend, |_| {}) else {
+        return;
+    };
     let addr = server.addr;
     let doc = openapi_doc();
 
@@ -501,7 +583,7 @@ impl Drop for Proc {
     }
 }
 
-fn spawn_server(db: &std::path::Path) -> (Proc, SocketAddr) {
+fn spawn_server(db: &str) -> (Proc, SocketAddr) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_collic-server-test"))
         .args([
             "--bind",
@@ -531,10 +613,11 @@ fn spawn_server(db: &std::path::Path) -> (Proc, SocketAddr) {
     (Proc(child), addr)
 }
 
-#[test]
-fn kill_9_mid_job_then_restart_completes_exactly_once() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let db = dir.path().join("collic.db");
+fn kill_9_mid_job_then_restart_completes_exactly_once(backend: Backend) {
+    let Some(test_db) = TestDb::new(backend) else {
+        return;
+    };
+    let db = test_db.url.clone();
     let (mut proc1, addr) = spawn_server(&db);
 
     let imported = req("POST", "/parameter-sets")
@@ -681,12 +764,13 @@ fn with_csv(csv: &str) -> Value {
     c
 }
 
-#[test]
-fn bad_requests_are_4xx_problems_and_server_stays_healthy() {
-    let server = start(|c| {
+fn bad_requests_are_4xx_problems_and_server_stays_healthy(backend: Backend) {
+    let Some(server) = start(backend, |c| {
         c.token = Some("s3cret".into());
         c.limits.max_trace_samples = 1000;
-    });
+    }) else {
+        return;
+    };
     let addr = server.addr;
     let good = json_job("bad", 3, 0);
     let cfg = config("bad", 3, 0).to_string();
@@ -861,8 +945,7 @@ fn bad_requests_are_4xx_problems_and_server_stays_healthy() {
     assert_eq!(job["status"], "succeeded");
 }
 
-#[test]
-fn openapi_document_matches_the_router() {
+fn openapi_document_matches_the_router(backend: Backend) {
     let doc = openapi_doc();
     assert_eq!(
         doc["openapi"].as_str().map(|v| v.starts_with("3.1")),
@@ -923,7 +1006,9 @@ fn openapi_document_matches_the_router() {
 
     // The live server answers every documented route (not the no-route
     // fallback, not 405) and its answer is documented with a matching schema.
-    let server = start(|_| {});
+    let Some(server) = start(backend, |_| {}) else {
+        return;
+    };
     let served_doc = req("GET", "/openapi.json").send(server.addr);
     assert_eq!(served_doc.status, 200);
     assert_eq!(served_doc.json(), doc, "/openapi.json is api/openapi.yaml");
@@ -948,12 +1033,13 @@ fn openapi_document_matches_the_router() {
     }
 }
 
-#[test]
-fn cors_and_token_apply_as_configured() {
-    let server = start(|c| {
+fn cors_and_token_apply_as_configured(backend: Backend) {
+    let Some(server) = start(backend, |c| {
         c.token = Some("tok".into());
         c.cors_origins = vec!["http://lab.example".into()];
-    });
+    }) else {
+        return;
+    };
     let addr = server.addr;
     let pre = req("OPTIONS", "/calibrations")
         .header("origin", "http://lab.example")
@@ -998,9 +1084,10 @@ fn cors_and_token_apply_as_configured() {
     }
 }
 
-#[test]
-fn graceful_shutdown_puts_a_running_job_back_in_the_queue() {
-    let server = start(|_| {});
+fn graceful_shutdown_puts_a_running_job_back_in_the_queue(backend: Backend) {
+    let Some(server) = start(backend, |_| {}) else {
+        return;
+    };
     let addr = server.addr;
     let r = req("POST", "/calibrations")
         .json(&json_job("g01", 400, 50))
@@ -1009,16 +1096,17 @@ fn graceful_shutdown_puts_a_running_job_back_in_the_queue() {
     wait_for(addr, &id, Duration::from_secs(30), |j| {
         j["status"] == "running"
     });
-    let dir = server.shutdown();
+    let db = server.shutdown();
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .expect("rt");
     let job = rt.block_on(async {
-        let store = collic_store::Store::open(&dir.path().join("collic.db"))
-            .await
-            .expect("open");
-        store.job(&id).await.expect("job")
+        let store = collic_store::Store::connect(&db.url).await.expect("open");
+        assert_eq!(store.backend(), backend);
+        let job = store.job(&id).await.expect("job");
+        store.close().await;
+        job
     });
     assert_eq!(job.status, collic_store::JobStatus::Queued, "{job:?}");
     assert_eq!(job.attempts, 0, "an interrupted attempt is not counted");

@@ -508,12 +508,17 @@ impl Store {
         }
     }
 
-    /// Runs a trivial query: `Ok` when the database answers.
+    /// Runs a trivial query: `Ok` when the database answers (no retries, so a
+    /// health check answers at once).
     pub async fn ping(&self) -> Result<()> {
-        db!(self, |p| {
-            sqlx::query("SELECT 1").execute(p).await?;
-            Ok(())
-        })
+        match &self.pool {
+            Pool::Sqlite(p) => sqlx::query("SELECT 1").execute(p).await?,
+            Pool::Postgres(p) => {
+                sqlx::query("SELECT 1").execute(p).await?;
+                return Ok(());
+            }
+        };
+        Ok(())
     }
 
     /// Closes the pool (waits for connections to be returned).

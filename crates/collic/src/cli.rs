@@ -55,8 +55,12 @@ enum Cmd {
     },
     /// Benchmarks: the braking scenario and the OpenSim thorax-braking fixture.
     Bench(bench::BenchArgs),
-    /// Run the calibration service (HTTP API + job workers, SQLite by default).
+    /// Run the calibration service (HTTP API + job workers, SQLite by default;
+    /// `--db postgres://...` and `--workers 0` for an API in front of `collic worker`s).
     Serve(collic_server::ServeArgs),
+    /// Run calibration jobs from a shared database, no HTTP (scale-out worker:
+    /// `collic worker --db postgres://... [--workers N]`).
+    Worker(collic_server::WorkerArgs),
     /// Calibrate a controller against a measured trace (PSO + bounded refinement).
     Calibrate(collic_fit::cli::CalibrateArgs),
     /// Synthesise a trace from a scenario, controller and parameters (optional noise).
@@ -350,6 +354,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let runner =
                 std::sync::Arc::new(crate::runner::FitRunner::new(PathBuf::from("models")));
             collic_server::run_serve(a, runner)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Worker(a) => {
+            let runner =
+                std::sync::Arc::new(crate::runner::FitRunner::new(PathBuf::from("models")));
+            collic_server::run_worker(a, runner)?;
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Calibrate(a) => collic_fit::cli::run_calibrate(a),
