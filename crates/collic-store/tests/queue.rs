@@ -449,3 +449,41 @@ async fn reopening_keeps_data_and_schema_drift_is_refused(db: &Db) {
         .expect_err("drift must be refused");
     assert!(matches!(err, StoreError::Migrate(_)), "{err}");
 }
+
+#[test]
+fn the_url_selects_the_backend() {
+    for (url, backend) in [
+        ("postgres://u@h/db", Backend::Postgres),
+        ("postgresql://u:p@h:5432/db", Backend::Postgres),
+        ("sqlite:collic.db", Backend::Sqlite),
+        ("collic.db", Backend::Sqlite),
+        ("/var/lib/collic/postgres.db", Backend::Sqlite),
+    ] {
+        assert_eq!(Backend::of_url(url), backend, "{url}");
+    }
+}
+
+#[tokio::test]
+async fn a_refused_connection_is_transient_retried_then_reported() {
+    // Nothing listens on port 1: connection refused on every try.
+    let options = collic_store::StoreOptions {
+        connect_timeout: Duration::from_millis(600),
+        acquire_timeout: Duration::from_millis(300),
+        ..Default::default()
+    };
+    let t0 = std::time::Instant::now();
+    let err = Store::connect_with("postgres://postgres@127.0.0.1:1/none", options)
+        .await
+        .expect_err("nothing listens on port 1");
+    assert!(err.is_transient(), "{err}");
+    assert!(
+        t0.elapsed() >= Duration::from_millis(500),
+        "retried until the connect timeout: {:?}",
+        t0.elapsed()
+    );
+    let not_found = StoreError::NotFound {
+        what: "job",
+        id: "x".into(),
+    };
+    assert!(!not_found.is_transient());
+}
