@@ -68,6 +68,7 @@ use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{FromRow, PgPool, SqlitePool};
 
+pub use clusters::{ClusterRun, NewClusterRun, ParameterSetQuery};
 pub use types::*;
 
 /// The database driver's error type (re-exported for callers matching on it).
@@ -302,6 +303,8 @@ macro_rules! db {
         db!($self, |$p, _pg| $body)
     };
 }
+
+mod clusters;
 
 macro_rules! job_select {
     ($tail:literal) => {

@@ -94,6 +94,7 @@ on_both_backends!(
     two_workers_racing_after_expiry_commit_once,
     cancel_queued_running_and_finished,
     reopening_keeps_data_and_schema_drift_is_refused,
+    cluster_runs_and_parameter_set_queries,
 );
 
 fn job(subject: &str, key: Option<&str>, body: &str) -> NewJob {
@@ -486,4 +487,59 @@ async fn a_refused_connection_is_transient_retried_then_reported() {
         id: "x".into(),
     };
     assert!(!not_found.is_transient());
+}
+
+async fn cluster_runs_and_parameter_set_queries(db: &Db) {
+    use collic_store::{NewClusterRun, ParameterSetQuery};
+    let s = &db.store;
+    let mut tagged = pset();
+    tagged.provenance = json!({"tag": "nbdl", "scenario": "dil-braking"});
+    s.import_parameter_set(Some("a"), &tagged)
+        .await
+        .expect("import");
+    s.import_parameter_set(Some("b"), &pset())
+        .await
+        .expect("import");
+    let all = s
+        .parameter_sets_matching(&ParameterSetQuery {
+            controller: "pd".into(),
+            max_cost: Some(0.5),
+            ..Default::default()
+        })
+        .await
+        .expect("query");
+    assert_eq!(all.len(), 2);
+    let nbdl = s
+        .parameter_sets_matching(&ParameterSetQuery {
+            controller: "pd".into(),
+            tag: Some("nbdl".into()),
+            scenario: Some("dil-braking".into()),
+            model: Some("m".into()),
+            ..Default::default()
+        })
+        .await
+        .expect("query");
+    assert_eq!(nbdl.len(), 1);
+    let run = s
+        .insert_cluster_run(&NewClusterRun {
+            controller: "pd".into(),
+            config: json!({"k": 2, "seed": 1}),
+            result: json!({"format": "collic-clusters/1"}),
+        })
+        .await
+        .expect("insert");
+    assert_eq!(s.cluster_run(&run.id).await.expect("get"), run);
+    let page = s.list_cluster_runs(Some("pd"), 10, 0).await.expect("list");
+    assert_eq!((page.total, page.items.len()), (1, 1));
+    assert_eq!(
+        s.list_cluster_runs(Some("reflex"), 10, 0)
+            .await
+            .expect("list")
+            .total,
+        0
+    );
+    assert_eq!(
+        s.list_cluster_runs(None, 10, 0).await.expect("list").total,
+        1
+    );
 }
