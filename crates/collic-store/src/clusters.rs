@@ -6,8 +6,8 @@ use serde_json::Value;
 use sqlx::FromRow;
 
 use crate::{
-    new_id, now_ms, parse_json, parse_json_opt, to_json_text, Page, ParameterSet, PsetRow, Result,
-    Store, StoreError,
+    backoff, new_id, now_ms, parse_json, parse_json_opt, to_json_text, Page, ParameterSet, Pool,
+    PsetRow, Result, Store, StoreError, RETRIES,
 };
 
 /// A clustering to store: its resolved settings (including the seed and the
@@ -102,29 +102,34 @@ impl Store {
     pub async fn insert_cluster_run(&self, run: &NewClusterRun) -> Result<ClusterRun> {
         let id = new_id();
         let now = now_ms();
-        sqlx::query(
+        db!(self, |p| {
+            sqlx::query(
             "INSERT INTO cluster_runs (id, controller, config, status, result, created_at, finished_at) \
-             VALUES (?1, ?2, ?3, 'finished', ?4, ?5, ?5)",
+             VALUES ($1, $2, $3, 'finished', $4, $5, $5)",
         )
         .bind(&id)
         .bind(&run.controller)
         .bind(to_json_text(&run.config))
         .bind(to_json_text(&run.result))
         .bind(now)
-        .execute(&self.pool)
+        .execute(p)
         .await?;
+            Ok(())
+        })?;
         self.cluster_run(&id).await
     }
 
     /// A cluster run.
     pub async fn cluster_run(&self, id: &str) -> Result<ClusterRun> {
-        let row: Option<RunRow> = sqlx::query_as(
-            "SELECT id, controller, config, status, result, created_at, finished_at \
-             FROM cluster_runs WHERE id = ?1",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
+        let row: Option<RunRow> = db!(self, |p| {
+            Ok(sqlx::query_as(
+                "SELECT id, controller, config, status, result, created_at, finished_at \
+                 FROM cluster_runs WHERE id = $1",
+            )
+            .bind(id)
+            .fetch_optional(p)
+            .await?)
+        })?;
         row.ok_or_else(|| StoreError::NotFound {
             what: "cluster run",
             id: id.to_string(),
@@ -139,22 +144,25 @@ impl Store {
         limit: i64,
         offset: i64,
     ) -> Result<Page<ClusterRun>> {
-        let rows: Vec<RunRow> = sqlx::query_as(
-            "SELECT id, controller, config, status, result, created_at, finished_at \
-             FROM cluster_runs WHERE (?1 IS NULL OR controller = ?1) \
-             ORDER BY created_at DESC, id DESC LIMIT ?2 OFFSET ?3",
-        )
-        .bind(controller)
-        .bind(limit)
-        .bind(offset)
-        .fetch_all(&self.pool)
-        .await?;
-        let (total,): (i64,) = sqlx::query_as(
-            "SELECT COUNT(*) FROM cluster_runs WHERE (?1 IS NULL OR controller = ?1)",
-        )
-        .bind(controller)
-        .fetch_one(&self.pool)
-        .await?;
+        let (rows, total): (Vec<RunRow>, i64) = db!(self, |p| {
+            let rows = sqlx::query_as(
+                "SELECT id, controller, config, status, result, created_at, finished_at \
+                 FROM cluster_runs WHERE ($1 IS NULL OR controller = $1) \
+                 ORDER BY created_at DESC, id DESC LIMIT $2 OFFSET $3",
+            )
+            .bind(controller)
+            .bind(limit)
+            .bind(offset)
+            .fetch_all(p)
+            .await?;
+            let (total,): (i64,) = sqlx::query_as(
+                "SELECT COUNT(*) FROM cluster_runs WHERE ($1 IS NULL OR controller = $1)",
+            )
+            .bind(controller)
+            .fetch_one(p)
+            .await?;
+            Ok((rows, total))
+        })?;
         Ok(Page {
             items: rows
                 .into_iter()
@@ -173,20 +181,22 @@ impl Store {
         &self,
         q: &ParameterSetQuery,
     ) -> Result<Vec<ParameterSet>> {
-        let rows: Vec<PsetRow> = sqlx::query_as(
-            "SELECT id, subject_id, job_id, source, controller, parameters, cost, ratings, \
+        let rows: Vec<PsetRow> = db!(self, |p| {
+            Ok(sqlx::query_as(
+                "SELECT id, subject_id, job_id, source, controller, parameters, cost, ratings, \
              uncertainty, model_id, model_version, seed, collic_version, provenance, created_at \
-             FROM parameter_sets WHERE controller = ?1 AND (?2 IS NULL OR model_id = ?2) \
-             AND (?3 IS NULL OR cost <= ?3) AND (?4 IS NULL OR created_at >= ?4) \
-             AND (?5 IS NULL OR created_at <= ?5) ORDER BY id",
-        )
-        .bind(&q.controller)
-        .bind(&q.model)
-        .bind(q.max_cost)
-        .bind(q.since)
-        .bind(q.until)
-        .fetch_all(&self.pool)
-        .await?;
+             FROM parameter_sets WHERE controller = $1 AND ($2 IS NULL OR model_id = $2) \
+             AND ($3 IS NULL OR cost <= $3) AND ($4 IS NULL OR created_at >= $4) \
+             AND ($5 IS NULL OR created_at <= $5) ORDER BY id",
+            )
+            .bind(&q.controller)
+            .bind(&q.model)
+            .bind(q.max_cost)
+            .bind(q.since)
+            .bind(q.until)
+            .fetch_all(p)
+            .await?)
+        })?;
         let mut out = Vec::with_capacity(rows.len());
         for row in rows {
             let set = row.into_set()?;
