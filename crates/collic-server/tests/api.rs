@@ -1115,7 +1115,9 @@ fn graceful_shutdown_puts_a_running_job_back_in_the_queue(backend: Backend) {
 
 #[test]
 fn dashboard_is_served_without_a_token_with_types_and_cache_headers() {
-    let server = start(|c| c.token = Some("s3cret".into()));
+    // The dashboard does not touch the database: SQLite is enough.
+    let server = start(Backend::Sqlite, |c| c.token = Some("s3cret".into()))
+        .expect("the SQLite backend is never skipped");
     let index = req("GET", "/").send(server.addr);
     assert_eq!(index.status, 200, "{}", index.text());
     assert_eq!(
