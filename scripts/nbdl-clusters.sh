@@ -16,19 +16,19 @@ post() { # run controller cost parameters-json
     -d "{\"subject\":\"nbdl-$1\",\"controller\":\"$2\",\"cost\":$3,\"parameters\":$4,\"model_id\":\"hyoid-1.2-impact\",\"model_version\":\"1.2\",\"provenance\":{\"source\":\"docs/validation.md NBDL table\",\"scenario\":\"nbdl-frontal\",\"run\":\"$1\"}}"
 }
 post 1635 pd 0.4689 '{"k_p":0.0,"k_d":2.0,"tau":0.0008}'
-post 1635 reflex 0.4844 '{"stim_max":1.0,"delta_eps_lim":0.0001,"tau":0.0448}'
+post 1635 reflex 0.5037 '{"stim_max":1.0,"delta_eps_lim":0.0006,"tau":0.0001}'
 post 1635 vcr-ccr 0.4562 '{"k_p_vcr":0.0059,"k_i_vcr":0.0,"k_d_vcr":1.8464,"k_p_ccr":0.0,"k_i_ccr":16.2647,"k_d_ccr":0.0}'
 post 1636 pd 0.3871 '{"k_p":0.8278,"k_d":0.7055,"tau":0.021}'
-post 1636 reflex 0.3996 '{"stim_max":0.9687,"delta_eps_lim":0.0039,"tau":0.0191}'
+post 1636 reflex 0.3993 '{"stim_max":0.9138,"delta_eps_lim":0.0035,"tau":0.0192}'
 post 1636 vcr-ccr 0.3909 '{"k_p_vcr":0.0309,"k_i_vcr":0.2251,"k_d_vcr":0.0162,"k_p_ccr":280.73,"k_i_ccr":6331.6059,"k_d_ccr":87.2131}'
 post 1637 pd 0.3332 '{"k_p":1.4059,"k_d":0.7876,"tau":0.0182}'
-post 1637 reflex 0.3306 '{"stim_max":1.0,"delta_eps_lim":0.0002,"tau":0.0003}'
+post 1637 reflex 0.3261 '{"stim_max":1.0,"delta_eps_lim":0.0,"tau":0.0019}'
 post 1637 vcr-ccr 0.3270 '{"k_p_vcr":1.1386,"k_i_vcr":46.1851,"k_d_vcr":0.0,"k_p_ccr":830.3173,"k_i_ccr":9997.7055,"k_d_ccr":0.2039}'
 post 1638 pd 0.4553 '{"k_p":0.0,"k_d":2.0,"tau":0.0067}'
-post 1638 reflex 0.4592 '{"stim_max":1.0,"delta_eps_lim":0.0,"tau":0.051}'
+post 1638 reflex 0.4699 '{"stim_max":1.0,"delta_eps_lim":0.0001,"tau":0.0321}'
 post 1638 vcr-ccr 0.4466 '{"k_p_vcr":0.0,"k_i_vcr":0.0,"k_d_vcr":0.0246,"k_p_ccr":0.0391,"k_i_ccr":174.2808,"k_d_ccr":0.0118}'
 post 1639 pd 0.4677 '{"k_p":0.0,"k_d":0.9744,"tau":0.0}'
-post 1639 reflex 0.4698 '{"stim_max":0.9916,"delta_eps_lim":0.0019,"tau":0.0284}'
+post 1639 reflex 0.4830 '{"stim_max":1.0,"delta_eps_lim":0.0077,"tau":0.0172}'
 post 1639 vcr-ccr 0.4308 '{"k_p_vcr":0.0,"k_i_vcr":0.0,"k_d_vcr":0.0227,"k_p_ccr":597.021,"k_i_ccr":5351.6039,"k_d_ccr":0.0}'
 kill $SERVER; wait $SERVER 2>/dev/null || true
 mkdir -p out
