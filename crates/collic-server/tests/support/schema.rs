@@ -1,5 +1,5 @@
-//! A subset-of-JSON-Schema validator for responses against api/openapi.yaml
-//! (the same rules as the one in api.rs), for test files other than api.rs.
+//! A subset-of-JSON-Schema validator for responses against api/openapi.yaml,
+//! shared by the integration test files.
 
 use serde_json::Value;
 
