@@ -9,7 +9,7 @@
 //! `migrations/postgres/` for PostgreSQL), the only source of the schema: a
 //! database whose applied migrations differ from the embedded ones is refused.
 //! The API, domain types and semantics are the same on both backends; the SQL
-//! is shared (`$N` placeholders, which both drivers accept) except for the
+//! is shared (`$N` bind parameters, which both drivers accept) except for the
 //! claim, which uses `FOR UPDATE SKIP LOCKED` on PostgreSQL.
 //!
 //! It holds subjects, raw trace uploads (with their SHA-256), calibration jobs,
