@@ -163,15 +163,7 @@ impl Store {
             .await?;
             Ok((rows, total))
         })?;
-        Ok(Page {
-            items: rows
-                .into_iter()
-                .map(RunRow::into_run)
-                .collect::<Result<_>>()?,
-            total,
-            limit,
-            offset,
-        })
+        Page::from_rows(rows, RunRow::into_run, total, limit, offset)
     }
 
     /// Every parameter set matching `q`, ordered by id. Controller, model,

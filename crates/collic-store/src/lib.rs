@@ -678,15 +678,7 @@ impl Store {
             .await?;
             Ok((rows, total))
         })?;
-        Ok(Page {
-            items: rows
-                .into_iter()
-                .map(JobRow::into_job)
-                .collect::<Result<_>>()?,
-            total,
-            limit: filter.limit,
-            offset: filter.offset,
-        })
+        Page::from_rows(rows, JobRow::into_job, total, filter.limit, filter.offset)
     }
 
     /// Number of jobs in each status (every status listed, zero included).
@@ -1077,15 +1069,7 @@ impl Store {
                 .await?;
             Ok((rows, total))
         })?;
-        Ok(Page {
-            items: rows
-                .into_iter()
-                .map(SubjectRow::into_subject)
-                .collect::<Result<_>>()?,
-            total,
-            limit,
-            offset,
-        })
+        Page::from_rows(rows, SubjectRow::into_subject, total, limit, offset)
     }
 
     /// A subject.
@@ -1173,15 +1157,7 @@ impl Store {
             .await?;
             Ok((rows, total))
         })?;
-        Ok(Page {
-            items: rows
-                .into_iter()
-                .map(PsetRow::into_set)
-                .collect::<Result<_>>()?,
-            total,
-            limit: filter.limit,
-            offset: filter.offset,
-        })
+        Page::from_rows(rows, PsetRow::into_set, total, filter.limit, filter.offset)
     }
 
     /// A parameter set.

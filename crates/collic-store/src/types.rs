@@ -256,6 +256,28 @@ pub struct Page<T> {
     pub offset: i64,
 }
 
+impl<T> Page<T> {
+    /// A page of database rows converted by `convert` (the first failing
+    /// conversion is the error).
+    pub(crate) fn from_rows<R>(
+        rows: Vec<R>,
+        convert: impl FnMut(R) -> crate::Result<T>,
+        total: i64,
+        limit: i64,
+        offset: i64,
+    ) -> crate::Result<Page<T>> {
+        Ok(Page {
+            items: rows
+                .into_iter()
+                .map(convert)
+                .collect::<crate::Result<_>>()?,
+            total,
+            limit,
+            offset,
+        })
+    }
+}
+
 /// A leased job.
 #[derive(Debug, Clone)]
 pub struct Lease {
