@@ -415,10 +415,14 @@ impl CalibrationRequest {
             .trim_start_matches('\u{feff}')
             .lines()
             .find(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'))?;
-        let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-        ["t1_ax_g", "head_x_rel_t1_mm", "head_roty_deg"]
-            .iter()
-            .all(|c| cols.contains(c))
+        // A run file carries the T1 input (`t1_*` columns) or the head
+        // relative to T1; any of them makes it one, so a missing or
+        // mis-united column is reported by the run-file parser (naming
+        // `trace/<column>`), never read as a plain trace of a server-side run.
+        header
+            .split(',')
+            .map(str::trim)
+            .any(|c| c.starts_with("t1_") || c.contains("_rel_t1") || c.starts_with("head_roty"))
             .then_some(params)
     }
 

@@ -430,8 +430,7 @@ pub fn build_problem(args: &CalibrateArgs) -> Result<(Problem, CalibrationOption
 pub fn run_calibrate(args: CalibrateArgs) -> Result<ExitCode> {
     let (problem, opts) = build_problem(&args)?;
     // An inclined NBDL start (`nbdl-frontal:...,tilt=DEG`) is held by the
-    // stimulation settled for it (no change for any other scenario).
-    let problem = crate::validate_cmd::posture_problem(problem, args.min_stim)?;
+    // stimulation settled for it: `CalibrationRequest::problem` applies it.
     let names: Vec<String> = problem.free.iter().map(|f| f.name.clone()).collect();
     let line = |p: &Progress<'_>| {
         let params: Vec<String> = names

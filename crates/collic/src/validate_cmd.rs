@@ -147,6 +147,11 @@ pub struct NbdlArgs {
     /// Write one SVG per run (measured, fitted per controller, baseline) here.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Also store every fit as a parameter set (subject `nbdl-<run>`, with
+    /// its ratings, verdict and provenance) in this database (a SQLite
+    /// path or a `sqlite:`/`postgres:` URL), for `collic cluster --db`.
+    #[arg(long)]
+    pub db: Option<String>,
     /// Calibration settings.
     #[command(flatten)]
     pub fit: FitSettings,
@@ -378,35 +383,65 @@ fn stim_for(model: &SimModel, scenario: &Scenario) -> Result<Vec<f64>> {
     }
 }
 
-/// The problem with `Stim_init` for the initial posture of its scenario
-/// (the pipeline settles the neutral posture upright): for one
-/// `nbdl-frontal` case with an initial inclination (`tilt`), the
-/// stimulation settled with gravity in the inclined thorax frame; any
-/// other problem is returned unchanged. `collic calibrate` and `collic
-/// validate nbdl` both apply it, so their fits of a run agree.
-pub(crate) fn posture_problem(problem: Problem, min_stim: f64) -> Result<Problem> {
-    let [case] = problem.objective.cases.as_slice() else {
-        return Ok(problem);
-    };
-    if case.scenario.name != nbdl::SCENARIO {
-        return Ok(problem);
+/// The parameter set of one run's fit as `collic validate nbdl --db`
+/// stores it: the fitted values, the cost, the ratings against the run and
+/// its mean-of-others baseline, the verdict, and where it came from.
+fn stored_set(
+    run: &Run,
+    row: &RunReport,
+    fit: &Fit,
+    a: &NbdlArgs,
+) -> collic_store::NewParameterSet {
+    let parameters: serde_json::Map<String, serde_json::Value> = fit
+        .fitted
+        .iter()
+        .map(|p| (p.name.clone(), json!(p.value)))
+        .collect();
+    collic_store::NewParameterSet {
+        controller: row.controller.clone(),
+        parameters: serde_json::Value::Object(parameters),
+        cost: Some(fit.cost),
+        ratings: Some(json!({
+            "iso18571": row.iso, "cora": row.cora, "channels": row.channels,
+            "baseline_iso18571": row.baseline_iso, "beats_baseline": row.beats_baseline,
+            "scores": fit.ratings,
+        })),
+        uncertainty: Some(json!({"fitted": fit.fitted})),
+        model_id: fit.model.name.clone(),
+        model_version: fit.model.version.clone(),
+        seed: i64::try_from(fit.seed).ok(),
+        collic_version: env!("CARGO_PKG_VERSION").to_string(),
+        provenance: json!({
+            "source": "collic validate nbdl",
+            "command": std::env::args().collect::<Vec<_>>().join(" "),
+            "folder": run.folder, "file": run.path.display().to_string(), "run": run.label,
+            "scenario": "nbdl-frontal", "tilt_deg": run.tilt.to_degrees(),
+            "head_point": a.fit.head, "t1_point": a.fit.t1,
+            "objective": fit.objective, "settings": fit.settings, "stages": fit.stages,
+            "evaluations": fit.evaluations,
+        }),
+        quality: fit.quality.as_ref().map(|q| json!(q)),
     }
-    let Some(stim) = nbdl::inclined_stim_init(&problem.model, &case.scenario, min_stim)? else {
-        return Ok(problem);
-    };
-    let fine = problem.sim_options(Fidelity::Fine)[0].dt;
-    let search = problem.sim_options(Fidelity::Search)[0].dt;
-    Ok(Problem::new(
-        problem.model.clone(),
-        problem.model_info.clone(),
-        stim,
-        problem.controller,
-        problem.free.clone(),
-        problem.fixed.clone(),
-        problem.objective.clone(),
-        fine,
-        Some(search),
-    )?)
+}
+
+/// Store `(subject, set)` pairs in the database `db` (created and migrated
+/// when new), one import per set.
+fn store_sets(db: &str, sets: &[(String, collic_store::NewParameterSet)]) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    rt.block_on(async {
+        let store = collic_store::Store::connect(db).await?;
+        for (subject, set) in sets {
+            store.import_parameter_set(Some(subject), set).await?;
+        }
+        store.close().await;
+        Ok::<_, collic_store::StoreError>(())
+    })
+    .with_context(|| format!("--db {db}: storing the parameter sets"))?;
+    eprintln!("stored {} parameter sets in {db}", sets.len());
+    Ok(())
 }
 
 /// Build and run one run's calibration (no uncertainty analysis).
@@ -419,7 +454,6 @@ fn fit_run(
 ) -> Result<(Problem, Fit)> {
     let args = calibrate_args(path, tilt, controller, model, fit)?;
     let (problem, mut opts) = build_problem(&args)?;
-    let problem = posture_problem(problem, args.min_stim)?;
     opts.hessian_step = 0.0;
     let fit = calibrate(&problem, &opts, None, None)?;
     Ok((problem, fit))
@@ -518,6 +552,7 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut rows: Vec<RunReport> = vec![];
+    let mut sets: Vec<(String, collic_store::NewParameterSet)> = vec![];
     for folder in &folders {
         for (k, run) in folder.iter().enumerate() {
             if !selected(run) {
@@ -529,6 +564,12 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
                     .with_context(|| format!("fitting {} with {c}", run.path.display()))?;
                 let row = report_row(folder, k, run, c, &problem, &fit)?;
                 println!("{}", row_line(&row));
+                if a.db.is_some() {
+                    sets.push((
+                        format!("nbdl-{}", run.label),
+                        stored_set(run, &row, &fit, &a),
+                    ));
+                }
                 run_rows.push(row);
             }
             if let Some(dir) = &a.plot {
@@ -568,6 +609,9 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
     println!("{}", summary_line(&best));
     if failed > 0 {
         println!("{failed} run file(s) could not be read (see the errors above)");
+    }
+    if let Some(db) = &a.db {
+        store_sets(db, &sets)?;
     }
     if let Some(out) = &a.output {
         let report = json!({

@@ -1367,3 +1367,129 @@ fn serve_warns_on_an_open_bind_and_adds_a_models_folder() {
     assert!(!closed.contains("WARNING"), "{closed}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The first run file of `$COLLIC_SHARED/data/nbdl-8g-frontal` (default
+/// `../shared`): its file name and bytes; `None` when the folder is absent.
+fn first_nbdl_run() -> Option<(String, Vec<u8>)> {
+    let shared = std::env::var("COLLIC_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| root().join("../shared"));
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(shared.join("data/nbdl-8g-frontal"))
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    runs.sort();
+    let p = runs.first()?;
+    Some((
+        p.file_name()?.to_string_lossy().into_owned(),
+        std::fs::read(p).ok()?,
+    ))
+}
+
+/// Issue 13 over HTTP: an NBDL run file uploaded as the trace of `POST
+/// /calibrations` with scenario `nbdl-frontal` is fitted by the real runner
+/// with the scenario built from the file itself (T1 input, head references),
+/// on the NBDL model variant, to the bit of the library fit of the same
+/// request; a broken run file (a NaN, a missing column) is a 422
+/// problem+json naming `trace/<column>` and stores nothing.
+#[test]
+fn serve_fits_an_uploaded_nbdl_run_file_and_refuses_a_broken_one() {
+    use collic_fit::request::{CalibrationRequest, Models, RequestLimits};
+    use serde_json::json;
+    let Some((name, bytes)) = first_nbdl_run() else {
+        println!("SKIP: no NBDL run under $COLLIC_SHARED/data/nbdl-8g-frontal");
+        return;
+    };
+    let dir = empty_dir("nbdl-upload");
+    let config = json!({
+        "subject": "nbdl-upload", "controller": "pd", "scenario": "nbdl-frontal",
+        "objective": "iso18571", "seed": 3,
+        "optimiser": {"swarm_size": 4, "generations": 2, "refine_iterations": 2},
+    });
+    // The library fit of the same request (the upload is the run).
+    let req =
+        CalibrationRequest::from_json(&with(config.clone(), "/trace", json!({ "name": name })))
+            .unwrap();
+    let models = Models::new(collic_model::library::ModelLibrary::bundled());
+    let p = req
+        .problem(&[Some(&bytes)], &models, &RequestLimits::default())
+        .unwrap();
+    let fit = collic_fit::calibrate(&p.problem, &p.options, None, None).unwrap();
+
+    let (mut child, addr) = serve_in(&dir);
+    let post = |file: &[u8]| {
+        let mp = multipart(&[
+            (
+                "config",
+                None,
+                "application/json",
+                config.to_string().as_bytes(),
+            ),
+            ("trace", Some(name.as_str()), "text/csv", file),
+        ]);
+        http_full(&addr, "POST", "/calibrations", MULTIPART, &mp)
+    };
+    let (code, _, b) = post(&bytes);
+    assert_eq!(code, 202, "{b}");
+    let job = wait_final(&addr, &job_id(&b));
+    assert_eq!(job["status"], "succeeded", "{job}");
+    for f in &fit.fitted {
+        let got = job["result"]["parameters"][&f.name]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{} missing: {job}", f.name));
+        assert_eq!(got.to_bits(), f.value.to_bits(), "{}: {job}", f.name);
+    }
+    assert!(
+        job.to_string().contains("hyoid-1.2-nbdl"),
+        "an nbdl-frontal upload runs on the NBDL model variant: {job}"
+    );
+    let (_, list_before) = http(&addr, "GET", "/calibrations", "");
+
+    // A NaN in a data row, and a file without its head rotation column.
+    let text = String::from_utf8(bytes.clone()).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let header: Vec<String> = lines[0].split(',').map(str::to_string).collect();
+    let col = header
+        .iter()
+        .position(|c| *c == "head_x_rel_t1_mm")
+        .unwrap();
+    let mut cells: Vec<String> = lines[5].split(',').map(str::to_string).collect();
+    cells[col] = "NaN".into();
+    lines[5] = cells.join(",");
+    let nan = lines.join("\n");
+    let rot = header.iter().position(|c| *c == "head_roty_deg").unwrap();
+    let no_rot: String = text
+        .lines()
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            c.iter()
+                .enumerate()
+                .filter(|(i, _)| *i != rot)
+                .map(|(_, v)| *v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    for (what, file, column) in [
+        ("NaN", nan.as_bytes(), "head_x_rel_t1"),
+        ("missing column", no_rot.as_bytes(), "head_roty"),
+    ] {
+        let (code, ctype, b) = post(file);
+        assert_eq!(code, 422, "{what}: {b}");
+        assert!(
+            ctype.starts_with("application/problem+json"),
+            "{what}: {ctype}"
+        );
+        assert!(
+            b.contains("trace/") && b.contains(column),
+            "{what}: the problem names trace/{column}: {b}"
+        );
+    }
+    let (_, list_after) = http(&addr, "GET", "/calibrations", "");
+    assert_eq!(list_before, list_after, "a refused upload stores nothing");
+    let _ = child.kill();
+    let _ = child.wait();
+    std::fs::remove_dir_all(&dir).ok();
+}
