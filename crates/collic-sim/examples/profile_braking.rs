@@ -48,6 +48,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             cross,
             sm.bushings.len()
         );
+        println!(
+            "path plan: {} groups, {} lanes ({} real), widths {:?}",
+            sm.paths.groups.len(),
+            sm.paths.width(),
+            sm.paths.len(),
+            sm.paths
+                .groups
+                .iter()
+                .map(|g| g.2.len())
+                .collect::<Vec<_>>()
+        );
         for b in &sm.bodies {
             println!(
                 "  {:<10} parent {:?} rot {:?} trans {}",

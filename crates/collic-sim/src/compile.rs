@@ -311,6 +311,63 @@ pub struct SimModel {
     pub paths: PathPlan,
     /// The muscles' force constants, structure-of-arrays, derived from `muscles`.
     pub fibres: crate::muscle::MuscleConstants,
+    /// Every joint axis' affine map in one table, derived from `bodies`.
+    pub axis_table: AxisTable,
+}
+
+/// The affine maps of all joint axes as one flat table, so a stage
+/// evaluates every axis value (or rate and acceleration) in one loop.
+/// Slot `3 b + k` is rotation axis `k` of body `b` (constant zero where a
+/// body has fewer than three), then the bodies' translation axes in order
+/// ([`AxisTable::trans_first`]).
+#[derive(Debug, Clone, Default)]
+pub struct AxisTable {
+    /// Constant term per slot.
+    pub c: Vec<f64>,
+    /// `(slot, independent coordinate, coefficient)`, by slot.
+    pub q_terms: Vec<(usize, usize, f64)>,
+    /// `(slot, prescribed coordinate, coefficient)`, by slot.
+    pub p_terms: Vec<(usize, usize, f64)>,
+    /// First translation slot of each body.
+    pub trans_first: Vec<usize>,
+}
+
+impl AxisTable {
+    fn new(bodies: &[SimBody]) -> AxisTable {
+        let mut t = AxisTable {
+            c: vec![0.0; bodies.len() * 3],
+            ..Default::default()
+        };
+        let add = |t: &mut AxisTable, slot: usize, ax: &JointAxis| {
+            t.c[slot] = ax.c;
+            t.q_terms.extend(ax.a_nz.iter().map(|&(i, a)| (slot, i, a)));
+            t.p_terms.extend(ax.b_nz.iter().map(|&(i, b)| (slot, i, b)));
+        };
+        for (bi, b) in bodies.iter().enumerate() {
+            for (k, ax) in b.rot.iter().enumerate().take(3) {
+                add(&mut t, bi * 3 + k, ax);
+            }
+        }
+        for b in bodies {
+            t.trans_first.push(t.c.len());
+            for ax in &b.trans {
+                t.c.push(0.0);
+                let slot = t.c.len() - 1;
+                add(&mut t, slot, ax);
+            }
+        }
+        t
+    }
+
+    /// Number of slots.
+    pub fn len(&self) -> usize {
+        self.c.len()
+    }
+
+    /// Whether there is no slot.
+    pub fn is_empty(&self) -> bool {
+        self.c.is_empty()
+    }
 }
 
 fn frame_rot(o: [f64; 3]) -> M3 {
@@ -720,12 +777,14 @@ impl SimModel {
             bodies[i].cols = cols;
         }
         let paths = PathPlan::new(&points, &muscles);
+        let axis_table = AxisTable::new(&bodies);
         let fibres = crate::muscle::MuscleConstants::new(
             &muscles.iter().map(|m| m.params).collect::<Vec<_>>(),
         );
         Ok(SimModel {
             paths,
             fibres,
+            axis_table,
             p_rotational,
             name: model.name.clone(),
             version: model.version.clone(),

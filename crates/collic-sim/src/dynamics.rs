@@ -24,7 +24,7 @@
 //! compiled twice by [`crate::dispatch!`] (x86-64-v3 and baseline).
 
 use crate::compile::{SimBody, SimModel, LANES};
-use crate::math::{post_rotate, quaternion, sin_cos, xyz_angles, M3, V3};
+use crate::math::{atan2, post_rotate, quaternion, sin_cos, M3, V3};
 use crate::muscle::{fibres, tendon_forces, FiberState, Fibres};
 
 /// Preallocated per-simulation state and intermediate results.
@@ -56,8 +56,13 @@ pub struct Data {
     pub jc: Vec<V3>,
     /// World rotation axes of each body's joint, 3 per body (position stage).
     axes: Vec<V3>,
-    /// Joint rotation angles, 3 per body, then their sines and cosines (position stage).
-    angle: Vec<f64>,
+    /// Joint axis values, one per [`crate::compile::AxisTable`] slot (the
+    /// rotation angles, 3 per body, first; position stage), then the sines
+    /// and cosines of the rotation angles (position stage).
+    axis_val: Vec<f64>,
+    /// Joint axis rates and prescribed-only accelerations per slot (velocity stage).
+    axis_rate: Vec<f64>,
+    axis_acc: Vec<f64>,
     sin: Vec<f64>,
     cos: Vec<f64>,
     /// Angular velocities (velocity stage).
@@ -142,7 +147,9 @@ impl Data {
             jo: v3(nb * nq),
             jc: v3(nb * nq),
             axes: v3(nb * 3),
-            angle: vec![0.0; nb * 3],
+            axis_val: vec![0.0; m.axis_table.len()],
+            axis_rate: vec![0.0; m.axis_table.len()],
+            axis_acc: vec![0.0; m.axis_table.len()],
             sin: vec![0.0; nb * 3],
             cos: vec![0.0; nb * 3],
             omega: v3(nb),
@@ -203,36 +210,34 @@ fn col3(v: &[Vec<f64>; 3], i: usize) -> V3 {
     V3::new(v[0][i], v[1][i], v[2][i])
 }
 
-/// Value, rate and prescribed-only acceleration of a joint axis, from the
-/// coordinate slices (the axis' sparse coefficients).
-#[inline(always)]
-fn axis_value(ax: &crate::compile::JointAxis, d: &Data) -> (f64, f64, f64) {
-    ax.eval(&d.q, &d.qd, &d.p, &d.pd, &d.pdd)
-}
-
 crate::dispatch! {
 /// Position stage: poses, Jacobians, path geometry, bushing angles.
 pub fn fwd_position(m: &SimModel, d: &mut Data) {
     let nq = d.q.len();
     joint_angles(m, d);
     for (bi, b) in m.bodies.iter().enumerate() {
-        body_pose(d, bi, b, nq);
+        body_pose(d, bi, b, nq, m.axis_table.trans_first[bi]);
     }
     segments_position(m, d);
     bushings_position(m, d);
 }
 }
 
-/// Joint rotation angles, then their sines and cosines in one loop.
+/// Joint axis values (one pass over the axis table), then the rotation
+/// angles' sines and cosines in one loop.
 #[inline(always)]
 fn joint_angles(m: &SimModel, d: &mut Data) {
-    for (bi, b) in m.bodies.iter().enumerate() {
-        for (k, ax) in b.rot.iter().enumerate() {
-            d.angle[bi * 3 + k] = axis_value(ax, d).0;
-        }
+    let t = &m.axis_table;
+    let v = &mut d.axis_val[..t.c.len()];
+    v.copy_from_slice(&t.c);
+    for &(slot, i, a) in &t.q_terms {
+        v[slot] += a * d.q[i];
     }
-    let n = d.angle.len();
-    let (a, s, c) = (&d.angle[..n], &mut d.sin[..n], &mut d.cos[..n]);
+    for &(slot, i, b) in &t.p_terms {
+        v[slot] += b * d.p[i];
+    }
+    let n = d.sin.len();
+    let (a, s, c) = (&d.axis_val[..n], &mut d.sin[..n], &mut d.cos[..n]);
     for i in 0..n {
         let (si, ci) = sin_cos(a[i]);
         s[i] = si;
@@ -251,11 +256,41 @@ fn bushings_position(m: &SimModel, d: &mut Data) {
         };
         let r1 = frame(bu.body1, &bu.r1, bu.r1_identity);
         let r2 = frame(bu.body2, &bu.r2, bu.r2_identity);
-        let q = xyz_angles(&(r1.transpose() * r2));
+        let (q, n) = angles_and_rate_inverse(&(r1.transpose() * r2));
         d.bushing_angle[k] = q;
         d.bushing_frame2[k] = r2;
-        d.bushing_rate_inv[k] = rate_inverse(&q);
+        d.bushing_rate_inv[k] = n;
     }
+}
+
+/// X-Y-Z angles of `r = Rx(a) Ry(b) Rz(c)` and `N(angles)` (see
+/// [`crate::math::xyz_rate_inverse`]), with the sines and cosines of `b`
+/// and `c` read off `r` instead of recomputed: `sin b = r02`, `cos b =
+/// |(r00, r01)|`, `cos c = r00 / cos b`, `sin c = -r01 / cos b`
+/// (branch-free [`atan2`], no libm call).
+#[inline(always)]
+fn angles_and_rate_inverse(r: &M3) -> (V3, M3) {
+    let (r00, r01, r02) = (r[(0, 0)], r[(0, 1)], r[(0, 2)]);
+    let cb = (r00 * r00 + r01 * r01).sqrt();
+    let q = V3::new(
+        atan2(-r[(1, 2)], r[(2, 2)]),
+        atan2(r02, cb),
+        atan2(-r01, r00),
+    );
+    let ic = 1.0 / cb;
+    let (cc, sc, sb) = (r00 * ic, -r01 * ic, r02);
+    let n = M3::new(
+        cc * ic,
+        -sc * ic,
+        0.0,
+        sc,
+        cc,
+        0.0,
+        -sb * cc * ic,
+        sb * sc * ic,
+        1.0,
+    );
+    (q, n)
 }
 
 /// The entries of a rotation matrix as scalars, row-major.
@@ -294,6 +329,12 @@ fn cross(a: (f64, f64, f64), b: (f64, f64, f64)) -> (f64, f64, f64) {
     )
 }
 
+/// `a . b` (in `V3::dot`'s order).
+#[inline(always)]
+fn dot(a: (f64, f64, f64), b: (f64, f64, f64)) -> f64 {
+    a.0 * b.0 + a.1 * b.1 + a.2 * b.2
+}
+
 #[inline(always)]
 fn tuple(v: &V3) -> (f64, f64, f64) {
     (v.x, v.y, v.z)
@@ -313,7 +354,8 @@ fn rows_mut<'a>(v: &'a mut [Vec<f64>; 3], r: &std::ops::Range<usize>) -> [&'a mu
 }
 
 /// One group of path segments, position stage (the slices are separate
-/// arguments, so the compiler knows they do not overlap and vectorises).
+/// arguments, so the compiler knows they do not overlap and vectorises;
+/// blocks of [`LANES`], the group's length being a multiple of it).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn segment_geometry(
@@ -328,23 +370,23 @@ fn segment_geometry(
 ) {
     let (ra_m, rb_m) = rm;
     let (oa, ob) = o;
-    let n = len.len();
-    let (ax, ay, az, bx, by, bz) = (&ax[..n], &ay[..n], &az[..n], &bx[..n], &by[..n], &bz[..n]);
-    let (dx, dy, dz) = (&mut dx[..n], &mut dy[..n], &mut dz[..n]);
-    let (rax, ray, raz) = (&mut rax[..n], &mut ray[..n], &mut raz[..n]);
-    let (rbx, rby, rbz) = (&mut rbx[..n], &mut rby[..n], &mut rbz[..n]);
-    for i in (0..n).step_by(LANES) {
-        let j = i..i + LANES;
-        let (ax, ay, az) = (
-            lanes(&ax[j.clone()]),
-            lanes(&ay[j.clone()]),
-            lanes(&az[j.clone()]),
-        );
-        let (bx, by, bz) = (
-            lanes(&bx[j.clone()]),
-            lanes(&by[j.clone()]),
-            lanes(&bz[j.clone()]),
-        );
+    let nb = len.len() / LANES;
+    let (ax, ay, az) = (blocks(ax, nb), blocks(ay, nb), blocks(az, nb));
+    let (bx, by, bz) = (blocks(bx, nb), blocks(by, nb), blocks(bz, nb));
+    let len = blocks_mut(len, nb);
+    let (dx, dy, dz) = (blocks_mut(dx, nb), blocks_mut(dy, nb), blocks_mut(dz, nb));
+    let (rax, ray, raz) = (
+        blocks_mut(rax, nb),
+        blocks_mut(ray, nb),
+        blocks_mut(raz, nb),
+    );
+    let (rbx, rby, rbz) = (
+        blocks_mut(rbx, nb),
+        blocks_mut(rby, nb),
+        blocks_mut(rbz, nb),
+    );
+    for k in 0..nb {
+        let (ax, ay, az, bx, by, bz) = (ax[k], ay[k], az[k], bx[k], by[k], bz[k]);
         let mut o = [[0.0; LANES]; 10];
         for l in 0..LANES {
             let a = mul(ra_m, ax[l], ay[l], az[l]);
@@ -361,25 +403,30 @@ fn segment_geometry(
             (o[4][l], o[5][l], o[6][l]) = a;
             (o[7][l], o[8][l], o[9][l]) = b;
         }
-        len[j.clone()].copy_from_slice(&o[0]);
-        dx[j.clone()].copy_from_slice(&o[1]);
-        dy[j.clone()].copy_from_slice(&o[2]);
-        dz[j.clone()].copy_from_slice(&o[3]);
-        rax[j.clone()].copy_from_slice(&o[4]);
-        ray[j.clone()].copy_from_slice(&o[5]);
-        raz[j.clone()].copy_from_slice(&o[6]);
-        rbx[j.clone()].copy_from_slice(&o[7]);
-        rby[j.clone()].copy_from_slice(&o[8]);
-        rbz[j].copy_from_slice(&o[9]);
+        len[k] = o[0];
+        dx[k] = o[1];
+        dy[k] = o[2];
+        dz[k] = o[3];
+        rax[k] = o[4];
+        ray[k] = o[5];
+        raz[k] = o[6];
+        rbx[k] = o[7];
+        rby[k] = o[8];
+        rbz[k] = o[9];
     }
 }
 
-/// Four lanes of a slice (`x.len() == LANES`).
+/// The first `nb` blocks of [`LANES`] of a slice (compile-time block
+/// length, so indexing a block needs one bounds check, hoisted by `nb`).
 #[inline(always)]
-fn lanes(x: &[f64]) -> [f64; LANES] {
-    let mut v = [0.0; LANES];
-    v.copy_from_slice(x);
-    v
+fn blocks(x: &[f64], nb: usize) -> &[[f64; LANES]] {
+    &x.as_chunks::<LANES>().0[..nb]
+}
+
+/// Mutable [`blocks`].
+#[inline(always)]
+fn blocks_mut(x: &mut [f64], nb: usize) -> &mut [[f64; LANES]] {
+    &mut x.as_chunks_mut::<LANES>().0[..nb]
 }
 
 /// Path segments, position stage: per body-pair group (both bodies' poses
@@ -520,30 +567,10 @@ fn segments_force(m: &SimModel, d: &mut Data) {
     }
 }
 
-/// `N(q)` with `qdot = N omega_body` for X-Y-Z angles (see
-/// [`crate::math::xyz_rate_inverse`]), with the branch-free sine and cosine.
-#[inline(always)]
-fn rate_inverse(q: &V3) -> M3 {
-    let (sb, cb) = sin_cos(q.y);
-    let (sc, cc) = sin_cos(q.z);
-    let ic = 1.0 / cb;
-    M3::new(
-        cc * ic,
-        -sc * ic,
-        0.0,
-        sc,
-        cc,
-        0.0,
-        -sb * cc * ic,
-        sb * sc * ic,
-        1.0,
-    )
-}
-
 /// Pose and Jacobians of body `bi` from its parent's, over the body's
 /// Jacobian columns only.
 #[inline(always)]
-fn body_pose(d: &mut Data, bi: usize, b: &SimBody, nq: usize) {
+fn body_pose(d: &mut Data, bi: usize, b: &SimBody, nq: usize, trans_first: usize) {
     let (rp, op) = match b.parent {
         Some(p) => (d.rot[p], d.origin[p]),
         None => (M3::identity(), V3::zeros()),
@@ -567,8 +594,8 @@ fn body_pose(d: &mut Data, bi: usize, b: &SimBody, nq: usize) {
         r_acc * b.r_co.transpose()
     };
     let mut f_o = p_o;
-    for ax in &b.trans {
-        let t = axis_value(ax, d).0;
+    for (j, ax) in b.trans.iter().enumerate() {
+        let t = d.axis_val[trans_first + j];
         f_o += r_f * ax.axis * t;
     }
     let o_c = f_o - r_c * b.p_co;
@@ -582,6 +609,9 @@ fn body_pose(d: &mut Data, bi: usize, b: &SimBody, nq: usize) {
     let (lo, hi) = (b.cols.start, b.cols.end);
     if lo >= hi {
         return;
+    }
+    if nq == FIXED_NQ {
+        return body_jacobian_fixed::<FIXED_NQ>(d, bi, b, &axes, &r_f, (&r1, &r2, &rc));
     }
     let w = hi - lo;
     let row = bi * nq;
@@ -630,10 +660,80 @@ fn body_pose(d: &mut Data, bi: usize, b: &SimBody, nq: usize) {
     }
 }
 
+/// The Jacobian part of [`body_pose`] for `N` coordinates over all `N`
+/// columns (zero outside the body's range: the parent's are, and this
+/// joint's axes have no coefficients there), compile-time sized.
+#[inline(always)]
+fn body_jacobian_fixed<const N: usize>(
+    d: &mut Data,
+    bi: usize,
+    b: &SimBody,
+    axes: &[V3; 3],
+    r_f: &M3,
+    (r1, r2, rc): (&V3, &V3, &V3),
+) {
+    let row = bi * N;
+    let (mut jw, mut jo) = ([V3::zeros(); N], [V3::zeros(); N]);
+    let mut pw = [V3::zeros(); N];
+    if let Some(p) = b.parent {
+        if let (Ok(w), Ok(o)) = (
+            <&[V3; N]>::try_from(&d.jw[p * N..p * N + N]),
+            <&[V3; N]>::try_from(&d.jo[p * N..p * N + N]),
+        ) {
+            pw = *w;
+            jw = *w;
+            jo = *o;
+        }
+    }
+    for (k, ax) in b.rot.iter().enumerate().take(3) {
+        for &(c, s) in &ax.a_nz {
+            if let Some(j) = jw.get_mut(c) {
+                *j += axes[k] * s;
+            }
+        }
+    }
+    for ax in &b.trans {
+        let e = r_f * ax.axis;
+        for &(c, s) in &ax.a_nz {
+            if let Some(j) = jo.get_mut(c) {
+                *j += e * s;
+            }
+        }
+    }
+    let mut jc = [V3::zeros(); N];
+    for k in 0..N {
+        let o = (jo[k] + pw[k].cross(r1)) + jw[k].cross(r2);
+        jo[k] = o;
+        jc[k] = o + jw[k].cross(rc);
+    }
+    d.jw[row..row + N].copy_from_slice(&jw);
+    d.jo[row..row + N].copy_from_slice(&jo);
+    d.jc[row..row + N].copy_from_slice(&jc);
+}
+
+/// Joint axis rates and prescribed-only accelerations, one pass over the
+/// axis table.
+#[inline(always)]
+fn axis_rates(m: &SimModel, d: &mut Data) {
+    let t = &m.axis_table;
+    let n = t.c.len();
+    let (r, a) = (&mut d.axis_rate[..n], &mut d.axis_acc[..n]);
+    r.fill(0.0);
+    a.fill(0.0);
+    for &(slot, i, c) in &t.q_terms {
+        r[slot] += c * d.qd[i];
+    }
+    for &(slot, i, c) in &t.p_terms {
+        r[slot] += c * d.pd[i];
+        a[slot] += c * d.pdd[i];
+    }
+}
+
 crate::dispatch! {
 /// Velocity stage: body velocities, accelerations at `qdd = 0`, muscle
 /// velocities and fibre states, bushing rates.
 pub fn fwd_velocity(m: &SimModel, d: &mut Data) {
+    axis_rates(m, d);
     for (bi, b) in m.bodies.iter().enumerate() {
         let (op, wp, vp, wdp, ap) = match b.parent {
             Some(p) => (d.origin[p], d.omega[p], d.vel[p], d.omegad0[p], d.acc0[p]),
@@ -647,8 +747,8 @@ pub fn fwd_velocity(m: &SimModel, d: &mut Data) {
         };
         let mut w = wp;
         let mut wd = wdp;
-        for (k, ax) in b.rot.iter().enumerate() {
-            let (_, rate, acc) = axis_value(ax, d);
+        for k in 0..b.rot.len() {
+            let (rate, acc) = (d.axis_rate[bi * 3 + k], d.axis_acc[bi * 3 + k]);
             let g = d.axes[bi * 3 + k];
             let gw = g * rate;
             wd += w.cross(&gw) + g * acc;
@@ -666,8 +766,9 @@ pub fn fwd_velocity(m: &SimModel, d: &mut Data) {
                 None => M3::identity(),
             };
             let r_f = if b.r_po_identity { rp } else { rp * b.r_po };
-            for ax in &b.trans {
-                let (_, rate, acc) = axis_value(ax, d);
+            let tf = m.axis_table.trans_first[bi];
+            for (j, ax) in b.trans.iter().enumerate() {
+                let (rate, acc) = (d.axis_rate[tf + j], d.axis_acc[tf + j]);
                 let e = r_f * ax.axis;
                 v_f += e * rate;
                 a_f += wp.cross(&(e * rate)) * 2.0 + e * acc;
@@ -752,8 +853,22 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
     segments_force(m, d);
     d.tau_muscle.fill(0.0);
     d.tau_bushing.fill(0.0);
+    let fixed = nq == FIXED_NQ;
     for (bi, b) in m.bodies.iter().enumerate() {
         let (f, mo) = (d.body_force[bi], d.body_moment[bi]);
+        if fixed {
+            if !b.cols.is_empty() {
+                let row = bi * FIXED_NQ;
+                project_fixed::<FIXED_NQ>(
+                    &mut d.tau_muscle,
+                    &d.jo[row..row + FIXED_NQ],
+                    &d.jw[row..row + FIXED_NQ],
+                    tuple(&f),
+                    tuple(&mo),
+                );
+            }
+            continue;
+        }
         for c in b.cols.clone() {
             d.tau_muscle[c] += d.jo[bi * nq + c].dot(&f) + d.jw[bi * nq + c].dot(&mo);
         }
@@ -765,6 +880,19 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
         // Moment on body 2 in frame-2 coordinates: B^-T f = N^T f.
         let m2 = d.bushing_rate_inv[k].transpose() * (f_el + f_damp);
         let mw = d.bushing_frame2[k] * m2;
+        if fixed {
+            let w = tuple(&mw);
+            for (body, sign) in [(bu.body2, 1.0), (bu.body1, -1.0)] {
+                if let Some(b) = body.filter(|&b| !m.bodies[b].cols.is_empty()) {
+                    let jw = &d.jw[b * FIXED_NQ..b * FIXED_NQ + FIXED_NQ];
+                    for (t, j) in d.tau_bushing[..FIXED_NQ].iter_mut().zip(jw) {
+                        // sign * x is exact, so this is `+= dot` / `-= dot`
+                        *t += sign * dot(tuple(j), w);
+                    }
+                }
+            }
+            continue;
+        }
         if let Some(b2) = bu.body2 {
             for c in m.bodies[b2].cols.clone() {
                 d.tau_bushing[c] += d.jw[b2 * nq + c].dot(&mw);
@@ -781,6 +909,22 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
     }
     d.power_nc = muscle_power + damp_power;
 }
+}
+
+/// `tau[c] += jo[c] . f + jw[c] . m` over all `N` columns (the columns
+/// outside a body's range are zero and add zeros).
+#[inline(always)]
+fn project_fixed<const N: usize>(
+    tau: &mut [f64],
+    jo: &[V3],
+    jw: &[V3],
+    f: (f64, f64, f64),
+    mo: (f64, f64, f64),
+) {
+    let (tau, jo, jw) = (&mut tau[..N], &jo[..N], &jw[..N]);
+    for c in 0..N {
+        tau[c] += dot(tuple(&jo[c]), f) + dot(tuple(&jw[c]), mo);
+    }
 }
 
 /// Acceleration stage: mass matrix, bias forces and `qdd`. Returns `false`
@@ -819,6 +963,9 @@ crate::dispatch! {
 /// Compute `M` and `h` into `d.mass`, `d.bias` with gravity `g`.
 pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
     let nq = d.q.len();
+    if nq == FIXED_NQ {
+        return mass_and_bias_fixed::<FIXED_NQ>(m, d, g);
+    }
     d.mass.fill(0.0);
     d.bias.fill(0.0);
     for (bi, b) in m.bodies.iter().enumerate() {
@@ -856,6 +1003,56 @@ pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
         }
     }
 }
+}
+
+/// The coordinate count with compile-time-sized kernels (the HYOID
+/// models' six independent coordinates); other counts take the general
+/// runtime-sized loops.
+const FIXED_NQ: usize = 6;
+
+/// [`mass_and_bias_with_gravity`] for `N` coordinates, compile-time sized
+/// (the loops unrolled, no bounds checks): every body over all `N` columns,
+/// the columns outside its range being zero.
+#[inline(always)]
+fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
+    let mut mass = [[0.0; N]; N];
+    let mut bias = [0.0; N];
+    for (bi, b) in m.bodies.iter().enumerate() {
+        if b.cols.is_empty() || b.mass == 0.0 && b.inertia == M3::zeros() {
+            continue;
+        }
+        let r = d.rot[bi];
+        let iw = r * b.inertia * r.transpose();
+        let (Ok(jw), Ok(jc)) = (
+            <&[V3; N]>::try_from(&d.jw[bi * N..bi * N + N]),
+            <&[V3; N]>::try_from(&d.jc[bi * N..bi * N + N]),
+        ) else {
+            unreachable!("N columns per body")
+        };
+        let mut tmp = [V3::zeros(); N];
+        for j in 0..N {
+            tmp[j] = iw * jw[j];
+        }
+        for i in 0..N {
+            for j in i..N {
+                mass[i][j] += b.mass * jc[i].dot(&jc[j]) + jw[i].dot(&tmp[j]);
+            }
+        }
+        let f = (d.acom0[bi] - g) * b.mass;
+        let wb = d.omega[bi];
+        let n = iw * d.omegad0[bi] + wb.cross(&(iw * wb));
+        for i in 0..N {
+            bias[i] += jc[i].dot(&f) + jw[i].dot(&n);
+        }
+    }
+    let out = &mut d.mass[..N * N];
+    for i in 0..N {
+        for j in 0..N {
+            // the upper triangle, mirrored
+            out[i * N + j] = if j >= i { mass[i][j] } else { mass[j][i] };
+        }
+    }
+    d.bias[..N].copy_from_slice(&bias);
 }
 
 /// In-place Cholesky factorisation `a = L L^T` into `l` (row-major, lower).

@@ -290,6 +290,114 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     )
 }
 
+/// `atan(x)`, branch-free (Cephes' `atan`: reduction to `|t| <= 0.66` by
+/// `t = -1/x` above `tan(3 pi/8)` and `t = (x - 1)/(x + 1)` above 0.66, a
+/// rational approximation on the reduced argument, ranges by selects).
+/// Within 2 ulp of the correctly rounded result; NaN stays NaN.
+#[inline(always)]
+pub fn atan(x: f64) -> f64 {
+    const T3P8: f64 = 2.414_213_562_373_095; // tan(3 pi / 8)
+    const MOREBITS: f64 = 6.123_233_995_736_766e-17; // pi/2 - fl(pi/2)
+    let neg = x.is_sign_negative(); // -0 too, so atan(-0) = -0
+    let a = x.abs();
+    let big = a > T3P8;
+    let mid = a > 0.66;
+    // Both reductions are computed; the selects pick one (no branch).
+    let t_big = -1.0 / a;
+    let t_mid = (a - 1.0) / (a + 1.0);
+    let t = if big {
+        t_big
+    } else if mid {
+        t_mid
+    } else {
+        a
+    };
+    let y0 = if big {
+        std::f64::consts::FRAC_PI_2
+    } else if mid {
+        std::f64::consts::FRAC_PI_4
+    } else {
+        0.0
+    };
+    let extra = if big {
+        MOREBITS
+    } else if mid {
+        0.5 * MOREBITS
+    } else {
+        0.0
+    };
+    let z = t * t;
+    let p = (((-8.750_608_600_031_904e-1 * z - 1.615_753_718_733_365e1) * z
+        - 7.500_855_792_314_705e1)
+        * z
+        - 1.228_866_684_490_136e2)
+        * z
+        - 6.485_021_904_942_025e1;
+    let q = ((((z + 2.485_846_490_142_306e1) * z + 1.650_270_098_316_988e2) * z
+        + 4.328_810_604_912_903e2)
+        * z
+        + 4.853_903_996_359_137e2)
+        * z
+        + 1.945_506_571_482_614e2;
+    let r = y0 + ((t * (z * p / q) + t) + extra);
+    if neg {
+        -r
+    } else {
+        r
+    }
+}
+
+/// `atan2(y, x)`, branch-free from [`atan`] (`atan(y / x)` and the
+/// quadrant by selects); `atan2(+-0, x >= 0) = +-0`, `atan2(+-0, x < 0) =
+/// +-pi`, `atan2(0, 0) = 0`. Within 3 ulp of libm's on finite arguments.
+#[inline(always)]
+pub fn atan2(y: f64, x: f64) -> f64 {
+    use std::f64::consts::PI;
+    let both_zero = x == 0.0 && y == 0.0;
+    let r = atan(y / x);
+    // x < 0: shift by +-pi towards y's sign (sign bit, so -0 counts as negative).
+    let shift = if y.is_sign_negative() { -PI } else { PI };
+    let r = if x < 0.0 || (x == 0.0 && x.is_sign_negative()) {
+        r + shift
+    } else {
+        r
+    };
+    let zero = if x.is_sign_negative() { shift } else { y };
+    if both_zero {
+        zero
+    } else {
+        r
+    }
+}
+
+/// `asin(x)` for `x` clamped to `[-1, 1]`, branch-free: `atan2(x, sqrt((1 - x)(1 + x)))`.
+#[inline(always)]
+pub fn asin_clamped(x: f64) -> f64 {
+    let x = x.clamp(-1.0, 1.0);
+    atan2(x, ((1.0 - x) * (1.0 + x)).sqrt())
+}
+
+/// [`xyz_angles`] with the branch-free [`atan2`] and [`asin_clamped`]
+/// (used inside the model evaluation; within a few ulp of it).
+#[inline(always)]
+pub fn xyz_angles_fast(r: &M3) -> V3 {
+    V3::new(
+        atan2(-r[(1, 2)], r[(2, 2)]),
+        asin_clamped(r[(0, 2)]),
+        atan2(-r[(0, 1)], r[(0, 0)]),
+    )
+}
+
+/// [`zxy_angles`] with the branch-free [`atan2`] and [`asin_clamped`].
+#[inline(always)]
+pub fn zxy_angles_fast(r: &M3) -> V3 {
+    V3::new(
+        atan2(-r[(0, 1)], r[(1, 1)]),
+        asin_clamped(r[(2, 1)]),
+        atan2(-r[(2, 0)], r[(2, 2)]),
+    )
+}
+
 /// Run a function body compiled twice, for x86-64-v3 (AVX2 + FMA, chosen
 /// at run time when the CPU has them) and for the baseline target, so loops
 /// over muscles and path segments use 4-wide vectors where available and
@@ -483,5 +591,62 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn fast_atan2_matches_libm() {
+        let mut worst: f64 = 0.0;
+        let ulp = |a: f64, b: f64| {
+            if a == b {
+                0.0
+            } else {
+                (a - b).abs() / (b.abs().max(1e-300) * f64::EPSILON)
+            }
+        };
+        let mut y = -3.0;
+        while y < 3.0 {
+            let mut x = -3.0;
+            while x < 3.0 {
+                worst = worst.max(ulp(atan2(y, x), y.atan2(x)));
+                x += 0.0173;
+            }
+            y += 0.0191;
+        }
+        let mut x = 1e-12;
+        while x < 1e12 {
+            worst = worst
+                .max(ulp(atan(x), x.atan()))
+                .max(ulp(atan(-x), (-x).atan()));
+            x *= 1.013;
+        }
+        let mut s = -1.0;
+        while s <= 1.0 {
+            worst = worst.max(ulp(asin_clamped(s), s.asin()));
+            s += 0.000_37;
+        }
+        assert!(worst <= 3.0, "atan/atan2/asin: {worst} ulp");
+        for (y, x) in [
+            (0.0, 1.0),
+            (-0.0, 1.0),
+            (0.0, -1.0),
+            (-0.0, -1.0),
+            (1.0, 0.0),
+            (-1.0, 0.0),
+            (0.0, 0.0),
+            (-0.0, -0.0),
+            (0.0, -0.0),
+        ] {
+            assert_eq!(
+                atan2(y, x).to_bits(),
+                y.atan2(x).to_bits(),
+                "atan2({y}, {x})"
+            );
+        }
+        assert!(atan2(f64::NAN, 1.0).is_nan() && atan(f64::NAN).is_nan());
+        assert_eq!(asin_clamped(2.0), std::f64::consts::FRAC_PI_2);
+        let r = rot_xyz([0.3, -0.4, 0.7]);
+        assert!((xyz_angles_fast(&r) - xyz_angles(&r)).norm() < 1e-15);
+        let rz = rot_axis(&V3::z(), 0.2) * rot_axis(&V3::x(), -0.5) * rot_axis(&V3::y(), 1.1);
+        assert!((zxy_angles_fast(&rz) - zxy_angles(&rz)).norm() < 1e-15);
     }
 }

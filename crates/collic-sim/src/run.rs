@@ -6,7 +6,7 @@ use crate::compile::SimModel;
 use crate::controller::{Controller, History, SensorLayout, Sensors};
 use crate::dynamics::{self, Data};
 use crate::dynamics::{head_accelerations, head_relative};
-use crate::math::{zxy_angles, V3};
+use crate::math::{zxy_angles_fast, V3};
 use crate::motion::{Signal, ThoraxMotion};
 use crate::muscle::activation_rate;
 use crate::output::{ChannelSet, Response};
@@ -374,12 +374,12 @@ impl<'m> Simulator<'m> {
         self.frame[..nm].copy_from_slice(&d.mt_length);
         self.frame[nm..2 * nm].copy_from_slice(&d.mt_velocity);
         let (rel, wrel) = head_relative(m, d);
-        let ang = zxy_angles(&rel);
+        let ang = zxy_angles_fast(&rel);
         for k in 0..3 {
             self.frame[l.head_angle(k)] = ang[k];
             self.frame[l.head_rate(k)] = wrel[k];
         }
-        let g = zxy_angles(&d.rot[m.head]);
+        let g = zxy_angles_fast(&d.rot[m.head]);
         let w = d.omega[m.head];
         for k in 0..3 {
             self.frame[l.head_angle_ground(k)] = g[k];
