@@ -794,44 +794,41 @@ fn excitation_tables_from_csv() {
 
 // ---------------------------------------------------------------- speed
 
-/// Controller overhead on a 3 s DiL braking run (RK4 0.5 ms, minimal
-/// channels), relative to constant excitation. Printed; asserted loosely
-/// (timings on a shared machine are noisy).
+/// Every controller (default parameters) runs the 3 s DiL braking scenario
+/// (RK4 0.5 ms, minimal channels) to the end with finite states, the same
+/// output rows as constant excitation and at least its steps. Its cost relative to constant excitation is a benchmark figure,
+/// not a test: `collic bench --cases controllers`.
 #[test]
-fn controller_overhead_is_small() {
+fn every_controller_runs_dil_braking() {
     let f = fixture();
     let sc = Scenario::builtin("dil-braking", &BTreeMap::new()).unwrap();
     let mut o = sc.sim_options();
     o.channels = ChannelSet::minimal();
     let mut sim = collic_sim::Simulator::new(&f.model, o).unwrap();
     sim.set_motion(&sc.motion).unwrap();
-    let mut time = |c: &mut dyn collic_sim::Controller| {
-        let mut best = f64::INFINITY;
-        for _ in 0..3 {
-            let t0 = std::time::Instant::now();
-            sim.run(c).unwrap();
-            best = best.min(t0.elapsed().as_secs_f64());
-        }
-        best
-    };
     let mut base = collic_sim::ConstantExcitation {
         u: f.stim_init.clone(),
     };
-    time(&mut base); // warm-up
-    let t_base = time(&mut base);
-    let mut line = format!("dil-braking 3 s: constant {:.0} ms", t_base * 1e3);
-    let mut worst: f64 = 0.0;
+    sim.run(&mut base).unwrap();
+    let (steps, rows) = (sim.stats.steps, sim.take_response().rows());
+    assert!(steps >= 6000, "{steps} steps for 3 s at 0.5 ms");
     for kind in ControllerKind::ALL {
         let mut c = build(kind, &BTreeMap::new(), &f.model, &f.stim_init).unwrap();
-        let t = time(c.as_mut());
-        worst = worst.max(t / t_base);
-        line += &format!(", {kind} {:+.0}%", (t / t_base - 1.0) * 100.0);
+        let r = sim
+            .run(c.as_mut())
+            .unwrap_or_else(|e| panic!("{kind}: {e}"));
+        assert_eq!(r.rows(), rows, "{kind}: output rows");
+        for name in &f.model.q_names {
+            let q = r.channel(&format!("q_{name}_rad")).unwrap();
+            assert!(q.iter().all(|v| v.is_finite()), "{kind}: {name} not finite");
+        }
+        // A controller may add steps (its own breakpoints), never remove any.
+        assert!(
+            sim.stats.steps >= steps,
+            "{kind}: {} steps",
+            sim.stats.steps
+        );
     }
-    println!("{line}");
-    assert!(
-        worst < 2.0,
-        "a controller more than doubles the run time: {line}"
-    );
 }
 
 // ---------------------------------------------------------------- TOML scenarios

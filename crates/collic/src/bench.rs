@@ -12,6 +12,10 @@
 //! fit does);
 //! (order) the convergence order of that PD run (error vs step against a
 //! fine RK4 reference);
+//! (controllers) the overhead of every controller on the 3 s `dil-braking`
+//! run (RK4 0.5 ms, minimal channels, default parameters) relative to
+//! constant excitation, best of `--repeat` runs each (CPU time of this
+//! thread, so other processes on the machine count less than in wall time);
 //! (mujoco) MuJoCo on the same anatomy (`$COLLIC_SHARED/reference/mujoco-hyoid`,
 //! its own `bench.py`), when a Python with the `mujoco` package is found
 //! (`--python`, `$COLLIC_PYTHON`, else `python3`); the ratio at dt 5 ms.
@@ -41,6 +45,8 @@ pub enum Case {
     Pd,
     /// Convergence order of the PD dil-braking run.
     Order,
+    /// Controller overhead on the 3 s dil-braking run, per controller.
+    Controllers,
     /// MuJoCo on the same anatomy (needs Python with `mujoco`).
     Mujoco,
 }
@@ -62,7 +68,7 @@ pub struct BenchArgs {
         long,
         value_enum,
         value_delimiter = ',',
-        default_value = "braking,fixture,pd,order,mujoco"
+        default_value = "braking,fixture,pd,order,controllers,mujoco"
     )]
     cases: Vec<Case>,
     /// Python interpreter with the `mujoco` package (default: `$COLLIC_PYTHON`, else `python3`).
@@ -94,25 +100,28 @@ struct Timed {
     dt: f64,
     error: f64,
     wall_s: f64,
+    /// Best CPU time of this thread over the same runs (s).
+    cpu_s: f64,
     steps: usize,
     evaluations: usize,
 }
 
-/// Best wall time of `repeat` runs after one warm-up run, with the steps and
-/// evaluations of a run.
+/// Best wall time and best thread CPU time of `repeat` runs after one
+/// warm-up run, with the steps and evaluations of a run.
 fn time_run(
     sim: &mut Simulator,
     ctrl: &mut dyn Controller,
     repeat: usize,
-) -> Result<(f64, usize, usize)> {
+) -> Result<(f64, f64, usize, usize)> {
     sim.run(ctrl)?; // warm-up
-    let mut best = f64::INFINITY;
+    let (mut best, mut cpu) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..repeat.max(1) {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_s());
         sim.run(ctrl)?;
         best = best.min(t0.elapsed().as_secs_f64());
+        cpu = cpu.min(thread_cpu_s() - c0);
     }
-    Ok((best, sim.stats.steps, sim.stats.evaluations))
+    Ok((best, cpu, sim.stats.steps, sim.stats.evaluations))
 }
 
 fn scan(
@@ -137,15 +146,16 @@ fn scan(
             Ok(r) => reference(r),
             Err(_) => f64::INFINITY,
         };
-        let (wall, steps, evals) = if err.is_finite() {
+        let (wall, cpu, steps, evals) = if err.is_finite() {
             time_run(&mut sim, &mut ctrl, repeat)?
         } else {
-            (f64::NAN, 0, 0)
+            (f64::NAN, f64::NAN, 0, 0)
         };
         out.push(Timed {
             dt: ms * 1e-3,
             error: err,
             wall_s: wall,
+            cpu_s: cpu,
             steps,
             evaluations: evals,
         });
@@ -162,7 +172,7 @@ fn pick(rows: &[Timed], tol: f64) -> Option<&Timed> {
 }
 
 fn row_json(r: &Timed) -> serde_json::Value {
-    json!({"dt_s": r.dt, "max_error_rad": r.error, "wall_s": r.wall_s, "steps": r.steps,
+    json!({"dt_s": r.dt, "max_error_rad": r.error, "wall_s": r.wall_s, "thread_cpu_s": r.cpu_s, "steps": r.steps,
            "evaluations": r.evaluations, "steps_per_s": r.steps as f64 / r.wall_s})
 }
 
@@ -232,17 +242,19 @@ impl PdCase {
 /// (pd): best wall time of one fit evaluation (controller built per run).
 fn pd_timing(sm: &SimModel, case: &PdCase, repeat: usize) -> Result<Timed> {
     let mut sim = case.simulator(sm, pd_options(5e-3, 5e-3))?;
-    let mut best = f64::INFINITY;
+    let (mut best, mut cpu) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..repeat.max(1) + 1 {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_s());
         let mut c = case.controller(sm)?;
         sim.run(c.as_mut())?;
         best = best.min(t0.elapsed().as_secs_f64());
+        cpu = cpu.min(thread_cpu_s() - c0);
     }
     Ok(Timed {
         dt: 5e-3,
         error: f64::NAN,
         wall_s: best,
+        cpu_s: cpu,
         steps: sim.stats.steps,
         evaluations: sim.stats.evaluations,
     })
@@ -294,6 +306,70 @@ fn pd_order(sm: &SimModel, case: &PdCase) -> Result<Vec<OrderRow>> {
             head_x_error,
             order,
         });
+    }
+    Ok(rows)
+}
+
+/// CPU time (user + system) of the calling thread (s), from
+/// `CLOCK_THREAD_CPUTIME_ID`; wall time where there is no such clock.
+fn thread_cpu_s() -> f64 {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid, writable timespec for the call.
+        if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
+            return ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9;
+        }
+    }
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    START.get_or_init(Instant::now).elapsed().as_secs_f64()
+}
+
+/// One controller's row of the overhead table.
+struct OverheadRow {
+    name: String,
+    wall_s: f64,
+    cpu_s: f64,
+    evaluations: usize,
+}
+
+/// (controllers): every controller (default parameters) on the 3 s
+/// dil-braking run at the scenario's step, best wall time and best thread
+/// CPU time of `repeat` runs each after one warm-up run; the first row is
+/// constant excitation at `Stim_init`.
+fn controller_overhead(sm: &SimModel, case: &PdCase, repeat: usize) -> Result<Vec<OverheadRow>> {
+    let mut o = case.scenario.sim_options();
+    o.channels = ChannelSet::minimal();
+    let mut sim = Simulator::new(sm, o)?;
+    sim.set_motion(&case.scenario.motion)?;
+    let mut time = |name: String, c: &mut dyn Controller| -> Result<OverheadRow> {
+        sim.run(c)?; // warm-up
+        let (mut wall, mut cpu) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..repeat.max(1) {
+            let (t0, c0) = (Instant::now(), thread_cpu_s());
+            sim.run(c)?;
+            wall = wall.min(t0.elapsed().as_secs_f64());
+            cpu = cpu.min(thread_cpu_s() - c0);
+        }
+        Ok(OverheadRow {
+            name,
+            wall_s: wall,
+            cpu_s: cpu,
+            evaluations: sim.stats.evaluations,
+        })
+    };
+    let mut rows = vec![time(
+        "constant".into(),
+        &mut ConstantExcitation {
+            u: case.stim_init.clone(),
+        },
+    )?];
+    for kind in ControllerKind::ALL {
+        let mut c = collic_control::build(kind, &BTreeMap::new(), sm, &case.stim_init)?;
+        rows.push(time(kind.to_string(), c.as_mut())?);
     }
     Ok(rows)
 }
@@ -371,26 +447,28 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let print_rows = |lines: &mut Vec<String>, title: &str, rows: &[Timed]| {
         lines.push(title.to_string());
         lines.push(format!(
-            "  {:>8} {:>14} {:>11} {:>8} {:>14}",
-            "dt (ms)", "max |dq| (rad)", "wall (ms)", "steps", "steps/s"
+            "  {:>8} {:>14} {:>11} {:>10} {:>8} {:>14}",
+            "dt (ms)", "max |dq| (rad)", "wall (ms)", "CPU (ms)", "steps", "steps/s"
         ));
         for r in rows {
             lines.push(format!(
-                "  {:>8.3} {:>14.3e} {:>11.3} {:>8} {:>14.0}",
+                "  {:>8.3} {:>14.3e} {:>11.3} {:>10.3} {:>8} {:>14.0}",
                 r.dt * 1e3,
                 r.error,
                 r.wall_s * 1e3,
+                r.cpu_s * 1e3,
                 r.steps,
                 r.steps as f64 / r.wall_s
             ));
         }
         if let Some(b) = pick(rows, a.tolerance) {
             lines.push(format!(
-                "  => largest step within {:.0e} rad: {} steps ({:.3} ms each), {:.2} ms wall, error {:.2e} rad",
+                "  => largest step within {:.0e} rad: {} steps ({:.3} ms each), {:.2} ms wall ({:.2} ms thread CPU), error {:.2e} rad",
                 a.tolerance,
                 b.steps,
                 duration_of(rows) / b.steps as f64 * 1e3,
                 b.wall_s * 1e3,
+                b.cpu_s * 1e3,
                 b.error
             ));
         }
@@ -534,7 +612,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     }
 
     // (pd) and (order): the PD dil-braking run.
-    if on(Case::Pd) || on(Case::Order) {
+    if on(Case::Pd) || on(Case::Order) || on(Case::Controllers) {
         let case = PdCase::new(&sm)?;
         if on(Case::Pd) {
             let t = pd_timing(&sm, &case, a.repeat)?;
@@ -542,12 +620,13 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
                 "pd_fit_run".into(),
                 json!({
                     "case": "dil-braking, PD k_p 0.448, k_d 0.05, tau 0.1032 s (DiL Table 1), 2.2 s, RK4 5 ms, outputs every 5 ms, controller built per run",
-                    "wall_s": t.wall_s, "steps": t.steps, "evaluations": t.evaluations,
+                    "wall_s": t.wall_s, "thread_cpu_s": t.cpu_s, "steps": t.steps, "evaluations": t.evaluations,
                 }),
             );
             lines.push(format!(
-                "(pd) PD dil-braking fit evaluation at the search step (2.2 s, RK4 5 ms, DiL Table 1 gains): {:.2} ms wall, {} steps, {} evaluations",
+                "(pd) PD dil-braking fit evaluation at the search step (2.2 s, RK4 5 ms, DiL Table 1 gains): {:.2} ms wall ({:.2} ms thread CPU), {} steps, {} evaluations",
                 t.wall_s * 1e3,
+                t.cpu_s * 1e3,
                 t.steps,
                 t.evaluations
             ));
@@ -578,6 +657,39 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
                     r.q_error,
                     r.head_x_error,
                     r.order.map(|p| format!("{p:.2}")).unwrap_or_default()
+                ));
+            }
+        }
+        if on(Case::Controllers) {
+            let rows = controller_overhead(&sm, &case, a.repeat)?;
+            let base = &rows[0];
+            report.insert(
+                "controller_overhead".into(),
+                json!({
+                    "case": "dil-braking 3 s, RK4 0.5 ms, minimal channels, default parameters; best of --repeat after a warm-up",
+                    "rows": rows.iter().map(|r| json!({"controller": r.name, "wall_s": r.wall_s,
+                        "thread_cpu_s": r.cpu_s, "evaluations": r.evaluations,
+                        "overhead_wall": r.wall_s / base.wall_s - 1.0,
+                        "overhead_cpu": r.cpu_s / base.cpu_s - 1.0})).collect::<Vec<_>>(),
+                }),
+            );
+            lines.push(
+                "(controllers) dil-braking 3 s, RK4 0.5 ms, default parameters: overhead vs constant excitation"
+                    .to_string(),
+            );
+            lines.push(format!(
+                "  {:<10} {:>11} {:>9} {:>13} {:>9} {:>12}",
+                "controller", "wall (ms)", "wall +%", "thread CPU ms", "CPU +%", "evaluations"
+            ));
+            for r in &rows {
+                lines.push(format!(
+                    "  {:<10} {:>11.2} {:>+9.1} {:>13.0} {:>+9.1} {:>12}",
+                    r.name,
+                    r.wall_s * 1e3,
+                    (r.wall_s / base.wall_s - 1.0) * 100.0,
+                    r.cpu_s * 1e3,
+                    (r.cpu_s / base.cpu_s - 1.0) * 100.0,
+                    r.evaluations
                 ));
             }
         }
