@@ -506,7 +506,8 @@ fn segments_velocity(m: &SimModel, d: &mut Data) {
 }
 
 /// One body-pair group: the sums over its lanes of the tension's force
-/// `t u` and its moments `r_a x f`, `r_b x f` (lane by lane, in order).
+/// `t u` and its moments `r_a x f`, `r_b x f` (lane by lane, in order;
+/// the group's length is a multiple of [`LANES`]).
 #[inline(always)]
 fn group_wrench(
     t: &[f64],
@@ -514,30 +515,33 @@ fn group_wrench(
     [rax, ray, raz]: [&[f64]; 3],
     [rbx, rby, rbz]: [&[f64]; 3],
 ) -> [f64; 9] {
-    let n = t.len();
-    let (dx, dy, dz) = (&dx[..n], &dy[..n], &dz[..n]);
-    let (rax, ray, raz, rbx, rby, rbz) = (
-        &rax[..n],
-        &ray[..n],
-        &raz[..n],
-        &rbx[..n],
-        &rby[..n],
-        &rbz[..n],
+    // Per block of LANES: the nine channels of every lane as vectors
+    // (independent lanes), then added to the sums lane by lane, in order.
+    let nb = t.len() / LANES;
+    let (t, dx, dy, dz) = (
+        blocks(t, nb),
+        blocks(dx, nb),
+        blocks(dy, nb),
+        blocks(dz, nb),
     );
+    let (rax, ray, raz) = (blocks(rax, nb), blocks(ray, nb), blocks(raz, nb));
+    let (rbx, rby, rbz) = (blocks(rbx, nb), blocks(rby, nb), blocks(rbz, nb));
     let mut s = [-0.0; 9];
-    for i in 0..n {
-        let f = (t[i] * dx[i], t[i] * dy[i], t[i] * dz[i]);
-        let ma = cross((rax[i], ray[i], raz[i]), f);
-        let mb = cross((rbx[i], rby[i], rbz[i]), f);
-        s[0] += f.0;
-        s[1] += f.1;
-        s[2] += f.2;
-        s[3] += ma.0;
-        s[4] += ma.1;
-        s[5] += ma.2;
-        s[6] += mb.0;
-        s[7] += mb.1;
-        s[8] += mb.2;
+    for k in 0..nb {
+        let mut o = [[0.0; LANES]; 9];
+        for l in 0..LANES {
+            let f = (t[k][l] * dx[k][l], t[k][l] * dy[k][l], t[k][l] * dz[k][l]);
+            let ma = cross((rax[k][l], ray[k][l], raz[k][l]), f);
+            let mb = cross((rbx[k][l], rby[k][l], rbz[k][l]), f);
+            (o[0][l], o[1][l], o[2][l]) = f;
+            (o[3][l], o[4][l], o[5][l]) = ma;
+            (o[6][l], o[7][l], o[8][l]) = mb;
+        }
+        for l in 0..LANES {
+            for c in 0..9 {
+                s[c] += o[c][l];
+            }
+        }
     }
     s
 }
