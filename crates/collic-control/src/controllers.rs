@@ -95,18 +95,28 @@ pub struct Pd {
 
 impl Controller for Pd {
     fn excite(&mut self, _t: f64, s: &Sensors<'_>, u: &mut [f64]) {
-        // One stencil per run of muscles with the same delay.
-        let mut tau = f64::NAN;
-        let mut d = s.at_delay(0.0);
-        for (i, ui) in u.iter_mut().enumerate() {
-            if self.tau[i] != tau {
-                tau = self.tau[i];
-                d = s.at_delay(tau);
+        // One stencil per run of muscles with the same delay; the delayed
+        // strains and rates of a run read in one pass, at most CHUNK
+        // muscles at a time (stack buffers: no allocation per stage).
+        const CHUNK: usize = 16;
+        let (mut strain, mut rate) = ([0.0; CHUNK], [0.0; CHUNK]);
+        let n = u.len();
+        let mut i = 0;
+        while i < n {
+            let tau = self.tau[i];
+            let mut end = i + 1;
+            while end < n && end - i < CHUNK && self.tau[end] == tau {
+                end += 1;
             }
-            let v = self.stim_init[i]
-                + self.k_p[i] * d.muscle_strain(i)
-                + self.k_d[i] * d.muscle_strain_rate(i);
-            *ui = v.clamp(0.0, 1.0);
+            let d = s.at_delay(tau);
+            let k = end - i;
+            d.muscle_strains_and_rates(i, &mut strain[..k], &mut rate[..k]);
+            for j in 0..k {
+                let m = i + j;
+                let v = self.stim_init[m] + self.k_p[m] * strain[j] + self.k_d[m] * rate[j];
+                u[m] = v.clamp(0.0, 1.0);
+            }
+            i = end;
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {

@@ -485,6 +485,51 @@ impl Delayed<'_> {
         s.history.value(&self.stencil, s.current, idx)
     }
 
+    /// Signals `first..first + out.len()` of the frame layout into `out`,
+    /// in one pass per stencil frame (the same values, bit for bit, as
+    /// [`Delayed::get`] of each).
+    #[inline]
+    pub fn get_range(&self, first: usize, out: &mut [f64]) {
+        let s = self.sensors;
+        let st = &self.stencil;
+        let n = out.len();
+        if st.current != 0.0 {
+            let cur = &s.current[first..first + n];
+            for (o, c) in out.iter_mut().zip(cur) {
+                *o = st.current * c;
+            }
+        } else {
+            out.fill(0.0);
+        }
+        let w = s.history.width;
+        for j in 0..4 {
+            let start = st.slots[j] * w + first;
+            let row = &s.history.frames[start..start + n];
+            let wj = st.weights[j];
+            for (o, f) in out.iter_mut().zip(row) {
+                *o += wj * f;
+            }
+        }
+    }
+
+    /// Strains and strain rates of muscles `first..first + strain.len()`
+    /// (`rate` as long), one pass for all of them: the values of
+    /// [`Delayed::muscle_strain`] and [`Delayed::muscle_strain_rate`], bit
+    /// for bit.
+    #[inline]
+    pub fn muscle_strains_and_rates(&self, first: usize, strain: &mut [f64], rate: &mut [f64]) {
+        let s = self.sensors;
+        let n = strain.len();
+        let rate = &mut rate[..n];
+        self.get_range(s.layout.length(first), strain);
+        self.get_range(s.layout.velocity(first), rate);
+        let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
+        for i in 0..n {
+            strain[i] = (strain[i] - l0[i]) / l0[i];
+            rate[i] /= l0[i];
+        }
+    }
+
     /// Strain of muscle `i`.
     #[inline]
     pub fn muscle_strain(&self, i: usize) -> f64 {
@@ -670,6 +715,43 @@ impl Controller for TableExcitation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bulk_delayed_reads_match_single_reads_bit_for_bit() {
+        let layout = SensorLayout { nm: 5 };
+        let w = layout.len();
+        let frame = |t: f64| -> Vec<f64> {
+            (0..w)
+                .map(|k| 0.05 + 0.01 * k as f64 + (3.0 * t + k as f64).sin() * 1e-3)
+                .collect()
+        };
+        let mut h = History::new(16, w);
+        let mut t = 0.0;
+        for _ in 0..12 {
+            h.push(t, &frame(t));
+            t += 0.007;
+        }
+        let (current, initial) = (frame(t), frame(0.0));
+        let s = Sensors::new(t, layout, &current, &initial, &h, &[]);
+        for delay in [0.0, 0.003, 0.0211, 0.05, 1.0] {
+            let d = s.at_delay(delay);
+            let (mut e, mut r) = ([0.0; 3], [0.0; 3]);
+            d.muscle_strains_and_rates(1, &mut e, &mut r);
+            for j in 0..3 {
+                assert_eq!(e[j].to_bits(), d.muscle_strain(1 + j).to_bits(), "{delay}");
+                assert_eq!(
+                    r[j].to_bits(),
+                    d.muscle_strain_rate(1 + j).to_bits(),
+                    "{delay}"
+                );
+            }
+            let mut g = [0.0; 4];
+            d.get_range(2 * layout.nm, &mut g);
+            for (j, v) in g.iter().enumerate() {
+                assert_eq!(v.to_bits(), d.get(2 * layout.nm + j).to_bits());
+            }
+        }
+    }
 
     #[test]
     fn history_interpolates_and_wraps() {
