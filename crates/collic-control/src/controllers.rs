@@ -37,6 +37,26 @@ fn ground_rates_zxy(s: &Sensors<'_>, delay: f64) -> [f64; 3] {
     [w[2], w[0], w[1]]
 }
 
+/// Most muscles read per delayed pass of [`Reflex`] and [`Pd`] (their stack buffers).
+const DELAY_RUN: usize = 16;
+
+/// `(first, end)` of the runs of equal delays in `tau[..n]`, each at most
+/// [`DELAY_RUN`] long (one stencil look-up per run).
+fn delay_runs(tau: &[f64], n: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let mut i = 0;
+    std::iter::from_fn(move || {
+        if i >= n {
+            return None;
+        }
+        let first = i;
+        i += 1;
+        while i < n && i - first < DELAY_RUN && tau[i] == tau[first] {
+            i += 1;
+        }
+        Some((first, i))
+    })
+}
+
 /// Muscle-length stretch reflex (DiL calibration paper, eq. 1):
 /// `Stim_i = Stim_max,i if eps_i(t - tau_i) > delta_eps_lim,i else Stim_init,i`,
 /// `eps_i = (l_i(t - tau_i) - l_0,i) / l_0,i`.
@@ -54,20 +74,20 @@ pub struct Reflex {
 
 impl Controller for Reflex {
     fn excite(&mut self, _t: f64, s: &Sensors<'_>, u: &mut [f64]) {
-        // One stencil per run of muscles with the same delay.
-        let mut tau = f64::NAN;
-        let mut d = s.at_delay(0.0);
-        for (i, ui) in u.iter_mut().enumerate() {
-            if self.tau[i] != tau {
-                tau = self.tau[i];
-                d = s.at_delay(tau);
+        // One stencil per run of muscles with the same delay, the run's
+        // delayed strains read in one pass (see `Pd::excite`).
+        let mut strain = [0.0; DELAY_RUN];
+        for (i, end) in delay_runs(&self.tau, u.len()) {
+            let k = end - i;
+            s.at_delay(self.tau[i]).muscle_strains(i, &mut strain[..k]);
+            for (j, eps) in strain[..k].iter().enumerate() {
+                let m = i + j;
+                u[m] = if *eps > self.delta_eps_lim[m] {
+                    self.stim_max[m]
+                } else {
+                    self.stim_init[m]
+                };
             }
-            let eps = d.muscle_strain(i);
-            *ui = if eps > self.delta_eps_lim[i] {
-                self.stim_max[i]
-            } else {
-                self.stim_init[i]
-            };
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
@@ -96,27 +116,18 @@ pub struct Pd {
 impl Controller for Pd {
     fn excite(&mut self, _t: f64, s: &Sensors<'_>, u: &mut [f64]) {
         // One stencil per run of muscles with the same delay; the delayed
-        // strains and rates of a run read in one pass, at most CHUNK
+        // strains and rates of a run read in one pass, at most DELAY_RUN
         // muscles at a time (stack buffers: no allocation per stage).
-        const CHUNK: usize = 16;
-        let (mut strain, mut rate) = ([0.0; CHUNK], [0.0; CHUNK]);
-        let n = u.len();
-        let mut i = 0;
-        while i < n {
-            let tau = self.tau[i];
-            let mut end = i + 1;
-            while end < n && end - i < CHUNK && self.tau[end] == tau {
-                end += 1;
-            }
-            let d = s.at_delay(tau);
+        let (mut strain, mut rate) = ([0.0; DELAY_RUN], [0.0; DELAY_RUN]);
+        for (i, end) in delay_runs(&self.tau, u.len()) {
             let k = end - i;
-            d.muscle_strains_and_rates(i, &mut strain[..k], &mut rate[..k]);
+            s.at_delay(self.tau[i])
+                .muscle_strains_and_rates(i, &mut strain[..k], &mut rate[..k]);
             for j in 0..k {
                 let m = i + j;
                 let v = self.stim_init[m] + self.k_p[m] * strain[j] + self.k_d[m] * rate[j];
                 u[m] = v.clamp(0.0, 1.0);
             }
-            i = end;
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {

@@ -512,6 +512,19 @@ impl Delayed<'_> {
         }
     }
 
+    /// Strains of muscles `first..first + strain.len()`, one pass for all
+    /// of them: the values of [`Delayed::muscle_strain`], bit for bit.
+    #[inline]
+    pub fn muscle_strains(&self, first: usize, strain: &mut [f64]) {
+        let s = self.sensors;
+        let n = strain.len();
+        self.get_range(s.layout.length(first), strain);
+        let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
+        for i in 0..n {
+            strain[i] = (strain[i] - l0[i]) / l0[i];
+        }
+    }
+
     /// Strains and strain rates of muscles `first..first + strain.len()`
     /// (`rate` as long), one pass for all of them: the values of
     /// [`Delayed::muscle_strain`] and [`Delayed::muscle_strain_rate`], bit
@@ -737,6 +750,9 @@ mod tests {
             let d = s.at_delay(delay);
             let (mut e, mut r) = ([0.0; 3], [0.0; 3]);
             d.muscle_strains_and_rates(1, &mut e, &mut r);
+            let mut e2 = [0.0; 3];
+            d.muscle_strains(1, &mut e2);
+            assert_eq!(e2.map(f64::to_bits), e.map(f64::to_bits));
             for j in 0..3 {
                 assert_eq!(e[j].to_bits(), d.muscle_strain(1 + j).to_bits(), "{delay}");
                 assert_eq!(
