@@ -1,9 +1,14 @@
 //! Warm start (issue 16 item 3): a second trace of the same subject,
-//! fitted cold and warm-started from the first trace's fit. Prints the
-//! simulations each fit needed (in all and per stage) and its final cost.
+//! fitted cold and warm-started from the first trace's fit (its point and
+//! standard errors as the spread, 5 samples around it). Prints the
+//! simulations each fit needed (in all and per stage), its final cost, and
+//! the simulations the warm fit needed to reach the cold fit's final cost
+//! (within 0.1 %): those before its fine stage plus the fine simulations
+//! up to the first fine iterate at or below that cost.
 //!
-//! `cargo run --release -p collic-fit --example warm_start [controller]`
-//! (default `pd`; the synthetic subject of the DiL paper, 0.3 mm noise).
+//! `cargo run --release -p collic-fit --example warm_start [controller] [--full-search]`
+//! (default `pd`; the synthetic subject of the DiL paper, 0.3 mm noise;
+//! `--full-search`: the warm points only seed the cold pipeline's swarm).
 
 use std::collections::BTreeMap;
 use std::sync::Mutex;
@@ -57,8 +62,10 @@ fn fit(
     let mut opts = p.options;
     opts.warm_start = warm;
     let series = Mutex::new(vec![]);
+    // `refine` reports the fine step's own evaluations (the fine stage
+    // follows every search-step stage unless a restart round runs).
     let record = |pr: &Progress<'_>| {
-        if matches!(pr.phase, "fine" | "refine") {
+        if pr.phase == "refine" {
             if let Ok(mut s) = series.lock() {
                 s.push((pr.evaluations, pr.best_cost));
             }
@@ -85,7 +92,7 @@ fn main() {
     let first = trace(&models, &controller, &truth, 1);
     let second = trace(&models, &controller, &truth, 2);
     let (f1, _) = fit(&models, &controller, &first, None);
-    let (cold, _) = fit(&models, &controller, &second, None);
+    let (cold, cold_series) = fit(&models, &controller, &second, None);
     let point: BTreeMap<String, f64> = f1
         .fitted
         .iter()
@@ -96,12 +103,14 @@ fn main() {
         .iter()
         .map(|p| (p.name.clone(), p.std_error.unwrap_or(0.02 * (p.hi - p.lo))))
         .collect();
+    let full_search = std::env::args().any(|a| a == "--full-search");
     let warm_start = WarmStart {
         points: vec![point],
         spread,
         samples: 5,
+        full_search,
     };
-    let (warm, _) = fit(&models, &controller, &second, Some(warm_start));
+    let (warm, series) = fit(&models, &controller, &second, Some(warm_start));
     println!(
         "controller {controller}; first trace fitted cold: cost {:.6e}, {} simulations",
         f1.cost, f1.evaluations.total
@@ -121,4 +130,43 @@ fn main() {
         cold.evaluations.total as f64 / warm.evaluations.total as f64,
         warm.cost / cold.cost
     );
+    // Simulations until a fit's fine stage first reaches `target`.
+    let reach = |f: &Fit, series: &[(usize, f64)], target: f64| -> Option<usize> {
+        if f.stages.iter().any(|s| s.stage == "restart") {
+            return None; // a restart round interleaves search-step runs
+        }
+        let before_fine = f.evaluations.pso + f.evaluations.local_searches;
+        series
+            .iter()
+            .find(|(_, c)| *c <= target)
+            .map(|(e, _)| before_fine + e)
+    };
+    let target = cold.cost * 1.001;
+    match (
+        reach(&cold, &cold_series, target),
+        reach(&warm, &series, target),
+    ) {
+        (Some(c), Some(w)) => println!(
+            "to the cold fit's final cost {:.6e} (+0.1 %): cold {c} simulations, warm {w}: {:.2}x fewer",
+            cold.cost,
+            c as f64 / w as f64
+        ),
+        (c, w) => println!(
+            "to the cold fit's final cost {:.6e} (+0.1 %): cold {c:?}, warm {w:?} \
+             (None: not reached in the fine stage, or a restart round ran)",
+            cold.cost
+        ),
+    }
+    let stops: Vec<String> = warm
+        .stages
+        .iter()
+        .map(|s| format!("{} {} ({} sims)", s.stage, s.reason.name(), s.evaluations))
+        .collect();
+    println!("warm stages: {}", stops.join(", "));
+    let stops: Vec<String> = cold
+        .stages
+        .iter()
+        .map(|s| format!("{} {} ({} sims)", s.stage, s.reason.name(), s.evaluations))
+        .collect();
+    println!("cold stages: {}", stops.join(", "));
 }

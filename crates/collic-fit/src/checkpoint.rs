@@ -15,9 +15,30 @@
 //! a resumed fit with the same seed gives the same result as an
 //! uninterrupted one, and at most the generation that was running when
 //! the process died is evaluated twice. Resuming from `swarm_done` skips
-//! the swarm and replays the local stages from their start (they are
-//! deterministic and draw no random numbers): work of a local stage that
-//! was running when the process died is done again.
+//! the swarm and runs the local stages from their start.
+//!
+//! The Levenberg–Marquardt stages of a least-squares fit (delay slices,
+//! multi-start, fine, restart: batches of parallel searches) write a
+//! `local` checkpoint ([`Stage::Local`], [`LocalProgress`]) after every
+//! iteration of every search (argmin's checkpointing hook on each
+//! [`Lm`] Executor) and after every batch: the swarm's result, the
+//! finished batches' results and, for the running batch, each search's
+//! solver and state (or its result, or that it has not started). The
+//! stages draw no random numbers and are deterministic given the swarm's
+//! result, so a resumed run replays the finished batches without a
+//! simulation, continues every running search from its last iteration
+//! and goes on: the same result as an uninterrupted run, with at most
+//! the iteration each running search was in when the process died done
+//! twice. (The divergence count of searches that were running is only
+//! known from the batch's start: a diverged simulation in them before the
+//! kill is not counted.) The other local methods (the reflex's simplex,
+//! the rating objectives' BFGS) resume from `swarm_done`.
+//!
+//! Every stage of a resumed fit says so in its [`StageReport`]
+//! (`resumed_from`: the checkpoint's simulations; a stage done entirely
+//! by the earlier attempt has the stop reason `resumed_from`).
+//!
+//! [`StageReport`]: crate::calibrate::StageReport
 //!
 //! Where checkpoints go is the caller's [`CheckpointSink`]: a file for
 //! `collic calibrate --checkpoint`, the job's row in the store (written
@@ -33,7 +54,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::fit_error::FitError;
 use crate::optim::{
-    BatchCost, Bounds, Oracle, Progress, ProgressFn, PsoOptions, PsoResult, Stop, Swarm, SwarmState,
+    lean_state, BatchCost, Bounds, Lm, LmCheckpoint, LmResult, LmState, Oracle, Progress,
+    ProgressFn, PsoOptions, PsoResult, Stop, Swarm, SwarmState,
 };
 
 /// Schema name of [`Checkpoint`].
@@ -57,16 +79,121 @@ pub enum Stage {
         /// The result.
         result: PsoResult,
     },
+    /// Inside the Levenberg–Marquardt stages (delay slices, multi-start,
+    /// fine, restart): the swarm's result and every batch of searches
+    /// done or running.
+    Local {
+        /// The swarm's result (unit-cube coordinates).
+        result: PsoResult,
+        /// The local stages so far.
+        local: LocalProgress,
+    },
 }
 
 impl Stage {
-    /// `swarm` or `swarm_done`.
+    /// `swarm`, `swarm_done` or `local`.
     pub fn name(&self) -> &'static str {
         match self {
             Stage::Swarm { .. } => "swarm",
             Stage::SwarmDone { .. } => "swarm_done",
+            Stage::Local { .. } => "local",
         }
     }
+}
+
+/// One search of a batch of parallel Levenberg–Marquardt searches.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[allow(clippy::large_enum_variant)]
+pub enum SearchSlot {
+    /// Not started yet.
+    Pending,
+    /// Running: the solver and its (lean, see [`lean_state`]) state
+    /// after its last completed iteration.
+    Running {
+        /// The solver (iterate, residuals, Jacobian, damping, history,
+        /// evaluation count).
+        solver: Lm,
+        /// argmin's state (iteration, limits, best point).
+        state: LmState,
+    },
+    /// Finished.
+    Done {
+        /// Its result.
+        result: LmResult,
+    },
+}
+
+impl SearchSlot {
+    /// Evaluations this search has done.
+    pub fn evaluations(&self) -> usize {
+        match self {
+            SearchSlot::Pending => 0,
+            SearchSlot::Running { solver, .. } => solver.evaluations(),
+            SearchSlot::Done { result } => result.result.evaluations,
+        }
+    }
+}
+
+/// A batch of parallel Levenberg–Marquardt searches of the local stages.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Batch {
+    /// Its stage (`delay_slices`, `multi_start`, `fine`, `restart`).
+    pub stage: String,
+    /// Evaluated at the fine step (else at the search step).
+    pub fine: bool,
+    /// Search-step evaluations and divergences when the batch started.
+    pub search_base: (usize, usize),
+    /// Fine-step evaluations and divergences when the batch started.
+    pub fine_base: (usize, usize),
+    /// Its searches, in start order.
+    pub slots: Vec<SearchSlot>,
+    /// (search, fine) (evaluations, diverged) when it finished.
+    #[serde(default)]
+    pub end: Option<((usize, usize), (usize, usize))>,
+}
+
+impl Batch {
+    /// (search, fine) evaluation and divergence counts reached by the
+    /// searches saved in the slots (divergences only as of the batch's
+    /// start: the searches do not count theirs).
+    fn counts(&self) -> ((usize, usize), (usize, usize)) {
+        if let Some(end) = self.end {
+            return end;
+        }
+        let done: usize = self.slots.iter().map(SearchSlot::evaluations).sum();
+        if self.fine {
+            (
+                self.search_base,
+                (self.fine_base.0 + done, self.fine_base.1),
+            )
+        } else {
+            (
+                (self.search_base.0 + done, self.search_base.1),
+                self.fine_base,
+            )
+        }
+    }
+}
+
+/// What the Levenberg–Marquardt stages have done (in a [`Stage::Local`]
+/// checkpoint). The stages are deterministic given the swarm's result, so
+/// a resumed run replays the finished batches from here (no simulation),
+/// continues the running one (finished searches kept, running ones from
+/// their last iteration, pending ones started) and goes on.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LocalProgress {
+    /// Simulations of the swarm stage.
+    pub swarm_evaluations: usize,
+    /// Fine-step evaluations when the checkpoint was written.
+    pub fine_evaluations: usize,
+    /// Of which diverged.
+    pub fine_diverged: usize,
+    /// Finished batches in pipeline order (the search-step ones without
+    /// residuals and Jacobians: only their results are used).
+    pub batches: Vec<Batch>,
+    /// The running batch.
+    pub current: Option<Batch>,
 }
 
 /// A calibration's resumable state.
@@ -106,6 +233,14 @@ impl Checkpoint {
             ));
         }
         Ok(c)
+    }
+
+    /// Every simulation done when it was written (search and fine step).
+    pub fn total_evaluations(&self) -> usize {
+        match &self.stage {
+            Stage::Local { local, .. } => self.evaluations + local.fine_evaluations,
+            _ => self.evaluations,
+        }
     }
 
     /// Refuses a checkpoint of another problem or other options.
@@ -212,18 +347,53 @@ pub(crate) struct SwarmRun<'a> {
     pub seeds: Vec<Vec<f64>>,
 }
 
-/// Runs (or resumes, or skips after `swarm_done`) the swarm stage with
-/// checkpoints after every generation and at its end. The caller restores
-/// the evaluator's counts from `cp.resume` before.
+/// How the swarm stage came about.
+pub(crate) enum SwarmRestored {
+    /// Run from its start.
+    No,
+    /// Continued from a mid-swarm checkpoint.
+    MidSwarm,
+    /// Taken whole from the checkpoint (`swarm_done` or `local`; with the
+    /// local stages' progress for `local`).
+    Whole(Option<LocalProgress>),
+}
+
+/// The swarm stage's result.
+pub(crate) struct SwarmOutcome {
+    /// The result (unit-cube coordinates).
+    pub result: PsoResult,
+    /// Simulations of the swarm stage.
+    pub evaluations: usize,
+    /// Whether (and how) it came from a checkpoint.
+    pub restored: SwarmRestored,
+}
+
+/// Runs (or resumes, or skips after `swarm_done` / `local`) the swarm
+/// stage with checkpoints after every generation and at its end. The
+/// caller restores the evaluators' counts from `cp.resume` before.
 pub(crate) fn swarm_stage(
     run: &SwarmRun<'_>,
     cp: Option<&Checkpointing>,
-) -> Result<PsoResult, FitError> {
+) -> Result<SwarmOutcome, FitError> {
     let resume = cp.and_then(|c| c.resume.clone());
     let sink = cp.and_then(|c| c.sink.clone());
-    let loaded = match resume.map(|r| r.stage) {
-        Some(Stage::SwarmDone { result }) => return Ok(result),
-        Some(Stage::Swarm { solver, state }) => Some((solver, state)),
+    let resumed = resume.is_some();
+    let loaded = match resume.map(|r| (r.evaluations, r.stage)) {
+        Some((evaluations, Stage::SwarmDone { result })) => {
+            return Ok(SwarmOutcome {
+                result,
+                evaluations,
+                restored: SwarmRestored::Whole(None),
+            })
+        }
+        Some((_, Stage::Local { result, local })) => {
+            return Ok(SwarmOutcome {
+                result,
+                evaluations: local.swarm_evaluations,
+                restored: SwarmRestored::Whole(Some(local)),
+            })
+        }
+        Some((_, Stage::Swarm { solver, state })) => Some((solver, state)),
         None => None,
     };
     let evaluations = Arc::new(AtomicUsize::new(0));
@@ -300,5 +470,251 @@ pub(crate) fn swarm_stage(
             sink.save("swarm_done", e, &c.to_bytes()?);
         }
     }
-    Ok(result)
+    Ok(SwarmOutcome {
+        result,
+        evaluations: (run.counts)().0,
+        restored: if resumed {
+            SwarmRestored::MidSwarm
+        } else {
+            SwarmRestored::No
+        },
+    })
+}
+
+/// How a batch of the local stages starts.
+pub(crate) enum BatchStart {
+    /// Finished before the checkpoint: its results (nothing to run).
+    Replayed(Vec<LmResult>),
+    /// To run: the slots (all pending unless resumed), and whether it was
+    /// resumed from the checkpoint's running batch.
+    Run(Vec<SearchSlot>, bool),
+}
+
+/// Checkpoints of the Levenberg–Marquardt stages: a [`Stage::Local`]
+/// checkpoint after every iteration of every search and after every
+/// batch, and the replay of a resumed one.
+pub(crate) struct LocalCheckpoints {
+    sink: Option<Arc<dyn CheckpointSink>>,
+    fingerprint: String,
+    swarm: PsoResult,
+    progress: Mutex<LocalProgress>,
+    /// Finished batches of the resumed checkpoint still to replay, then its
+    /// running batch.
+    replay: Mutex<(std::collections::VecDeque<Batch>, Option<Batch>)>,
+    /// The resumed checkpoint's simulations (all stages).
+    resumed_at: Option<usize>,
+}
+
+impl LocalCheckpoints {
+    /// For a run whose swarm gave `swarm` (unit-cube coordinates) after
+    /// `swarm_evaluations`; `resume`: the progress of a `local` checkpoint
+    /// and its simulations (all stages).
+    pub(crate) fn new(
+        sink: Option<Arc<dyn CheckpointSink>>,
+        fingerprint: &str,
+        swarm: PsoResult,
+        swarm_evaluations: usize,
+        resume: Option<(LocalProgress, usize)>,
+    ) -> Arc<LocalCheckpoints> {
+        let resumed_at = resume.as_ref().map(|r| r.1);
+        let (replay, progress) = match resume.map(|r| r.0) {
+            Some(r) => (
+                (r.batches.iter().cloned().collect(), r.current.clone()),
+                LocalProgress { current: None, ..r },
+            ),
+            None => (
+                (Default::default(), None),
+                LocalProgress {
+                    swarm_evaluations,
+                    ..Default::default()
+                },
+            ),
+        };
+        Arc::new(LocalCheckpoints {
+            sink,
+            fingerprint: fingerprint.to_string(),
+            swarm,
+            progress: Mutex::new(progress),
+            replay: Mutex::new(replay),
+            resumed_at,
+        })
+    }
+
+    /// The resumed checkpoint's simulations (all stages), when resumed.
+    pub(crate) fn resumed_at(&self) -> Option<usize> {
+        self.resumed_at
+    }
+
+    /// Starts the next batch: `n` searches of `stage` (`fine`: at the fine
+    /// step); `search` / `fine_counts` the evaluators' (evaluations,
+    /// diverged) now. A batch the checkpoint finished is replayed; one it
+    /// was running is continued. Refuses a checkpoint whose batches do
+    /// not match the run (another pipeline).
+    pub(crate) fn begin(
+        &self,
+        stage: &str,
+        fine: bool,
+        n: usize,
+        search: (usize, usize),
+        fine_counts: (usize, usize),
+    ) -> Result<BatchStart, FitError> {
+        let mismatch = |b: &Batch| {
+            FitError::input(
+                "checkpoint",
+                format!(
+                    "its local stage {:?} with {} searches does not match this run's {stage:?} with {n}",
+                    b.stage,
+                    b.slots.len()
+                ),
+            )
+        };
+        let mut replay = self
+            .replay
+            .lock()
+            .map_err(|_| FitError::Optimiser("checkpoint lock poisoned".into()))?;
+        let mut progress = self
+            .progress
+            .lock()
+            .map_err(|_| FitError::Optimiser("checkpoint lock poisoned".into()))?;
+        if let Some(b) = replay.0.pop_front() {
+            if b.stage != stage || b.slots.len() != n || b.fine != fine {
+                return Err(mismatch(&b));
+            }
+            let mut out = vec![];
+            for s in b.slots {
+                match s {
+                    SearchSlot::Done { result } => out.push(result),
+                    _ => {
+                        return Err(FitError::input(
+                            "checkpoint",
+                            "a finished batch has a search that did not finish",
+                        ))
+                    }
+                }
+            }
+            return Ok(BatchStart::Replayed(out));
+        }
+        if let Some(b) = replay.1.take() {
+            if b.stage != stage || b.slots.len() != n || b.fine != fine {
+                return Err(mismatch(&b));
+            }
+            let slots = b.slots.clone();
+            progress.current = Some(b);
+            return Ok(BatchStart::Run(slots, true));
+        }
+        progress.current = Some(Batch {
+            stage: stage.to_string(),
+            fine,
+            search_base: search,
+            fine_base: fine_counts,
+            slots: vec![SearchSlot::Pending; n],
+            end: None,
+        });
+        Ok(BatchStart::Run(vec![SearchSlot::Pending; n], false))
+    }
+
+    /// The checkpointing hook of search `k` of the running batch, resuming
+    /// from `resume`.
+    pub(crate) fn hook(self: &Arc<Self>, k: usize, resume: Option<(Lm, LmState)>) -> LmCheckpoint {
+        let me = self.clone();
+        LmCheckpoint {
+            resume,
+            save: Arc::new(move |solver: &Lm, state: &LmState| {
+                let Ok(mut p) = me.progress.lock() else {
+                    return;
+                };
+                if let Some(slot) = p.current.as_mut().and_then(|b| b.slots.get_mut(k)) {
+                    *slot = SearchSlot::Running {
+                        solver: solver.clone(),
+                        state: lean_state(state),
+                    };
+                }
+                me.write(&mut p);
+            }),
+        }
+    }
+
+    /// Search `k` of the running batch finished with `result` (kept for the
+    /// next checkpoint; a cancelled search is not).
+    pub(crate) fn done(&self, k: usize, result: &LmResult) {
+        if result.result.stop == Stop::Cancelled {
+            return;
+        }
+        if let Ok(mut p) = self.progress.lock() {
+            if let Some(slot) = p.current.as_mut().and_then(|b| b.slots.get_mut(k)) {
+                *slot = SearchSlot::Done {
+                    result: result.clone(),
+                };
+            }
+        }
+    }
+
+    /// The running batch finished (not cancelled) with the evaluators'
+    /// (evaluations, diverged) at `search` and `fine`: kept (the
+    /// search-step ones without residuals and Jacobians), checkpoint
+    /// written.
+    pub(crate) fn finish(
+        &self,
+        results: &[LmResult],
+        search: (usize, usize),
+        fine: (usize, usize),
+    ) {
+        let Ok(mut p) = self.progress.lock() else {
+            return;
+        };
+        let Some(mut b) = p.current.take() else {
+            return;
+        };
+        b.slots = results
+            .iter()
+            .map(|r| SearchSlot::Done {
+                result: if b.fine {
+                    r.clone()
+                } else {
+                    LmResult {
+                        result: r.result.clone(),
+                        residuals: vec![],
+                        jacobian: None,
+                    }
+                },
+            })
+            .collect();
+        b.end = Some((search, fine));
+        p.fine_evaluations = fine.0;
+        p.fine_diverged = fine.1;
+        p.batches.push(b);
+        self.write(&mut p);
+    }
+
+    /// Writes the checkpoint of `p` (the progress lock held, so checkpoints
+    /// are written in order).
+    fn write(&self, p: &mut LocalProgress) {
+        let Some(sink) = &self.sink else {
+            return;
+        };
+        let last = p.current.as_ref().or(p.batches.last());
+        let (search, fine) = match last {
+            Some(b) => b.counts(),
+            None => ((p.swarm_evaluations, 0), (0, 0)),
+        };
+        let stage = last
+            .map(|b| b.stage.clone())
+            .unwrap_or_else(|| "local".into());
+        p.fine_evaluations = fine.0;
+        p.fine_diverged = fine.1;
+        let c = Checkpoint {
+            schema: CHECKPOINT_SCHEMA.into(),
+            fingerprint: self.fingerprint.clone(),
+            stage: Stage::Local {
+                result: self.swarm.clone(),
+                local: p.clone(),
+            },
+            evaluations: search.0,
+            diverged: search.1,
+            generation: 0,
+        };
+        if let Ok(bytes) = c.to_bytes() {
+            sink.save(&stage, search.0 + fine.0, &bytes);
+        }
+    }
 }

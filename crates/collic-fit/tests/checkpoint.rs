@@ -1,13 +1,16 @@
 //! Checkpoint / resume (issue 16 item 2) in the library: a fit resumed
-//! from a mid-swarm checkpoint, or from the end of the swarm, gives exactly
-//! the uninterrupted fit (same seed); the evaluation counts carry on; a
-//! checkpoint of another calibration is refused.
+//! from a mid-swarm checkpoint, from the end of the swarm, or from inside
+//! the Levenberg–Marquardt stages (delay slices, multi-start, fine) gives
+//! exactly the uninterrupted fit (same seed); the evaluation counts carry
+//! on; every stage says whether it came from the checkpoint; a checkpoint
+//! of another calibration is refused.
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 
 use collic_fit::calibrate::{calibrate_checkpointed, synthesise, SynthOptions};
 use collic_fit::checkpoint::{Checkpoint, CheckpointSink, Checkpointing};
+use collic_fit::optim::StopReason;
 use collic_fit::request::{CalibrationRequest, Models, RequestLimits};
 use collic_model::library::ModelLibrary;
 
@@ -24,6 +27,26 @@ impl CheckpointSink for Mem {
 
 fn make_problem(
     seed: u64,
+) -> (
+    collic_fit::calibrate::Problem,
+    collic_fit::calibrate::CalibrationOptions,
+) {
+    make_problem_with(
+        seed,
+        serde_json::json!({
+            "controller": "pd",
+            "scenario": "dil-braking",
+            "free": ["k_p", "k_d"],
+            "seed": seed,
+            "optimiser": {"swarm_size": 6, "generations": 8, "stall": 0, "refine": false},
+            "trace": {"name": "t.csv"},
+        }),
+    )
+}
+
+fn make_problem_with(
+    seed: u64,
+    request: serde_json::Value,
 ) -> (
     collic_fit::calibrate::Problem,
     collic_fit::calibrate::CalibrationOptions,
@@ -55,15 +78,8 @@ fn make_problem(
     let path = dir.path().join("t.csv");
     trace.save(&path).expect("save");
     let bytes = std::fs::read(&path).expect("read");
-    let req = CalibrationRequest::from_json(&serde_json::json!({
-        "controller": "pd",
-        "scenario": "dil-braking",
-        "free": ["k_p", "k_d"],
-        "seed": seed,
-        "optimiser": {"swarm_size": 6, "generations": 8, "stall": 0, "refine": false},
-        "trace": {"name": "t.csv"},
-    }))
-    .expect("request");
+    let _ = seed;
+    let req = CalibrationRequest::from_json(&request).expect("request");
     let p = req
         .problem(&[Some(&bytes)], &models, &RequestLimits::default())
         .expect("problem");
@@ -87,7 +103,10 @@ fn resumed_fits_equal_the_uninterrupted_one() {
         "a checkpoint per generation: {}",
         swarm.len()
     );
-    assert_eq!(saved.last().map(|s| s.0.as_str()), Some("swarm_done"));
+    assert!(
+        saved.iter().any(|s| s.0 == "swarm_done"),
+        "a checkpoint at the swarm's end"
+    );
     // evaluation counts grow by one generation per checkpoint
     for w in swarm.windows(2) {
         assert_eq!(w[1].1 - w[0].1, 6, "one generation of 6 particles apart");
@@ -131,8 +150,12 @@ fn resumed_fits_equal_the_uninterrupted_one() {
     let again = sink2.0.lock().expect("lock").clone();
     assert_eq!(again.first().map(|s| s.1), swarm.get(k + 1).map(|s| s.1));
 
-    // From the end of the swarm: the local stages are replayed.
-    let done = Checkpoint::from_bytes(&saved.last().expect("last").2).expect("decode");
+    // From the end of the swarm: the local stages are run again.
+    let done = saved
+        .iter()
+        .find(|s| s.0 == "swarm_done")
+        .expect("swarm_done");
+    let done = Checkpoint::from_bytes(&done.2).expect("decode");
     let from_done = calibrate_checkpointed(
         &problem,
         &opts,
@@ -163,4 +186,118 @@ fn resumed_fits_equal_the_uninterrupted_one() {
     .expect_err("another seed");
     assert!(err.to_string().contains("checkpoint"), "{err}");
     assert!(Checkpoint::from_bytes(b"not cbor").is_err());
+}
+
+/// A fit with every Levenberg–Marquardt stage (delay slices, multi-start,
+/// fine) killed inside each of them: the resumed fit equals the
+/// uninterrupted one bit for bit, with the same simulation count; the
+/// killed attempt lost at most the iteration that was running.
+#[test]
+fn resumed_inside_the_local_stages_equals_the_uninterrupted_fit() {
+    let seed = 5;
+    let (problem, opts) = make_problem_with(
+        seed,
+        serde_json::json!({
+            "controller": "pd",
+            "scenario": "dil-braking",
+            "seed": seed,
+            "window": {"start_s": 1.0, "end_s": 1.4},
+            "bounds": {"tau": [0.1, 0.13]},
+            "optimiser": {"swarm_size": 6, "generations": 4, "stall": 0, "refine_iterations": 3},
+            "trace": {"name": "t.csv"},
+        }),
+    );
+    let d = problem.dim();
+    let sink = Arc::new(Mem::default());
+    let full = calibrate_checkpointed(
+        &problem,
+        &opts,
+        None,
+        None,
+        Some(&Checkpointing {
+            resume: None,
+            sink: Some(sink.clone()),
+        }),
+    )
+    .expect("fit");
+    let saved = sink.0.lock().expect("lock").clone();
+    let names: Vec<&str> = saved.iter().map(|s| s.0.as_str()).collect();
+    for stage in ["delay_slices", "multi_start", "fine"] {
+        assert!(
+            names.contains(&stage),
+            "checkpoints inside {stage}: {names:?}"
+        );
+    }
+    // checkpoints are written in order: their simulation counts never fall
+    for w in saved.windows(2) {
+        assert!(w[1].1 >= w[0].1, "{} then {}", w[0].1, w[1].1);
+    }
+    let stage_names: Vec<&str> = full.stages.iter().map(|s| s.stage.as_str()).collect();
+    assert!(full.stages.iter().all(|s| s.resumed_from.is_none()));
+    // Kills inside each local stage: just after its first checkpoint (one
+    // search one iteration in) and after its middle one.
+    let mut picks = vec![];
+    for stage in ["delay_slices", "multi_start", "fine"] {
+        let idx: Vec<usize> = (0..saved.len()).filter(|&i| saved[i].0 == stage).collect();
+        picks.push(idx[0]);
+        if idx.len() > 2 {
+            picks.push(idx[idx.len() / 2]);
+        }
+    }
+    assert!(
+        picks
+            .iter()
+            .any(|&k| saved[k].0 == "fine" && saved[k].1 < full.evaluations.total),
+        "a checkpoint inside the fine stage"
+    );
+    for k in picks {
+        let ck = Checkpoint::from_bytes(&saved[k].2).expect("decode");
+        assert_eq!(ck.stage.name(), "local");
+        assert_eq!(ck.total_evaluations(), saved[k].1);
+        let resumed = calibrate_checkpointed(
+            &problem,
+            &opts,
+            None,
+            None,
+            Some(&Checkpointing {
+                resume: Some(ck.clone()),
+                sink: None,
+            }),
+        )
+        .expect("resumed fit");
+        assert_eq!(resumed.parameters, full.parameters, "from {}", saved[k].0);
+        assert_eq!(resumed.cost.to_bits(), full.cost.to_bits(), "same cost");
+        assert_eq!(resumed.evaluations, full.evaluations, "same counts");
+        let resumed_names: Vec<&str> = resumed.stages.iter().map(|s| s.stage.as_str()).collect();
+        assert_eq!(resumed_names, stage_names);
+        // the swarm came whole from the checkpoint, the stage that was
+        // running was continued, every stage names the checkpoint
+        assert_eq!(resumed.stages[0].reason, StopReason::ResumedFrom);
+        assert_eq!(resumed.stages[0].stop, full.stages[0].stop);
+        let at = ck.total_evaluations();
+        let from: Vec<&collic_fit::calibrate::StageReport> = resumed
+            .stages
+            .iter()
+            .filter(|s| s.resumed_from == Some(at))
+            .collect();
+        assert!(from.len() >= 2, "{:?}", resumed.stages);
+        // Killed just before its next checkpoint: what the killed attempt
+        // did after this one is lost; with the resumed run's simulations,
+        // at most one Levenberg–Marquardt iteration (from a search's start:
+        // its start and first iteration) more than uninterrupted.
+        let killed_at = saved.get(k + 1).map(|s| s.1).unwrap_or(saved[k].1);
+        let total = killed_at + (resumed.evaluations.total - at);
+        println!(
+            "{}: checkpoint at {at}, killed at {killed_at}, {} after the restart; \
+             {total} in all vs {} uninterrupted",
+            saved[k].0,
+            resumed.evaluations.total - at,
+            full.evaluations.total
+        );
+        assert!(
+            total <= full.evaluations.total + 2 * (d + 1),
+            "{total} simulations vs {} uninterrupted",
+            full.evaluations.total
+        );
+    }
 }

@@ -498,7 +498,7 @@ pub fn run_calibrate(args: CalibrateArgs) -> Result<ExitCode> {
                         path.display(),
                         c.stage.name(),
                         c.generation,
-                        c.evaluations
+                        c.total_evaluations()
                     );
                 }
                 Some(c)

@@ -262,7 +262,11 @@ impl FitRunner {
                     "attempt": c.attempt, "stage": c.stage, "evaluations": c.evaluations,
                 })),
                 "simulations_this_attempt": fit.evaluations.total
-                    - resume.as_ref().map(|r| r.evaluations).unwrap_or(0).min(fit.evaluations.total),
+                    - resume
+                        .as_ref()
+                        .map(|r| r.total_evaluations())
+                        .unwrap_or(0)
+                        .min(fit.evaluations.total),
             }),
         })
     }

@@ -63,6 +63,13 @@ pub struct WarmStart {
     /// Points drawn around the first point.
     #[serde(default)]
     pub samples: usize,
+    /// Run the whole cold pipeline with the warm points only added to the
+    /// swarm's start design. By default (false) a least-squares fit spends
+    /// less when warm-started (see `calibrate`'s warm policy: a short swarm
+    /// around the points, no delay slices, fewer multi-starts, one fine
+    /// search).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub full_search: bool,
 }
 
 /// Calibration settings.

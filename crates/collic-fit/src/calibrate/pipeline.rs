@@ -25,17 +25,18 @@ use super::problem::{Fidelity, Problem};
 use super::report::{
     Evaluations, Fit, FitHistory, FittedParam, StageReport, Uncertainty, WallTime,
 };
+use crate::checkpoint::{BatchStart, LocalCheckpoints, SearchSlot};
 use crate::fit_error::FitError;
 use crate::objective::{Metric, Signals};
 use crate::optim::{
-    fd_hessian, levenberg_marquardt, nelder_mead, pattern_search, refine, spd_inverse, BatchCost,
-    Bounds, Generation, LmOptions, LmResult, Mapped, Progress, ProgressFn, RefineOptions,
-    RefineResult, SearchMap, Stop,
+    fd_hessian, levenberg_marquardt, levenberg_marquardt_checkpointed, nelder_mead, pattern_search,
+    refine, spd_inverse, BatchCost, Bounds, Generation, LmCheckpoint, LmOptions, LmResult, Mapped,
+    Progress, ProgressFn, RefineOptions, RefineResult, SearchMap, Stop,
 };
 use crate::quality::{assess, Evidence};
 use rayon::prelude::*;
 use std::sync::atomic::AtomicBool;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// Weighted mean square of the MSE targets (the cost of a zero signal).
@@ -240,6 +241,8 @@ pub fn calibrate_checkpointed(
     progress: Option<&ProgressFn<'_>>,
     cp: Option<&crate::checkpoint::Checkpointing>,
 ) -> Result<Fit, FitError> {
+    let warm = warm_policy(problem, opts);
+    let opts = warm.as_ref().unwrap_or(opts);
     opts.pso.validate()?;
     let start = Instant::now();
     let cpu0 = process_cpu_s();
@@ -297,13 +300,20 @@ pub fn calibrate_checkpointed(
         }
     };
     let fingerprint = crate::checkpoint::fingerprint(opts, bounds, problem.objective.points());
+    let resumed_at = cp
+        .and_then(|c| c.resume.as_ref())
+        .map(|r| r.total_evaluations());
     if let Some(r) = cp.and_then(|c| c.resume.as_ref()) {
         r.check(&fingerprint)?;
         ctx.evs.restore_counts(r.evaluations, r.diverged);
+        if let crate::checkpoint::Stage::Local { local, .. } = &r.stage {
+            ctx.evf
+                .restore_counts(local.fine_evaluations, local.fine_diverged);
+        }
     }
     let counts = || (ctx.evs.evaluations(), ctx.evs.diverged());
     let seeds = warm_seeds(problem, &ctx.map, opts)?;
-    let mut p = crate::checkpoint::swarm_stage(
+    let swarm = crate::checkpoint::swarm_stage(
         &crate::checkpoint::SwarmRun {
             f: &mapped,
             counts: &counts,
@@ -317,6 +327,27 @@ pub fn calibrate_checkpointed(
         },
         cp,
     )?;
+    let n_pso = swarm.evaluations;
+    // The local stages' checkpoints (least squares): with a sink, or to
+    // replay a `local` checkpoint.
+    let (restored, local_resume) = match swarm.restored {
+        crate::checkpoint::SwarmRestored::No => (None, None),
+        crate::checkpoint::SwarmRestored::MidSwarm => (Some(false), None),
+        crate::checkpoint::SwarmRestored::Whole(l) => (Some(true), l),
+    };
+    let least_squares_path =
+        opts.local_method == LocalMethod::LeastSquares && problem.objective.metric == Metric::Mse;
+    let sink = cp.and_then(|c| c.sink.clone());
+    let local_ck = (least_squares_path && (sink.is_some() || local_resume.is_some())).then(|| {
+        crate::checkpoint::LocalCheckpoints::new(
+            sink,
+            &fingerprint,
+            swarm.result.clone(),
+            n_pso,
+            local_resume.map(|l| (l, resumed_at.unwrap_or(0))),
+        )
+    });
+    let mut p = swarm.result;
     p.best = ctx.map.to_x(&p.best);
     for g in &mut p.generations {
         g.best_position = ctx.map.to_x(&g.best_position);
@@ -324,9 +355,8 @@ pub fn calibrate_checkpointed(
             *x = ctx.map.to_x(x);
         }
     }
-    let n_pso = ctx.evs.evaluations();
     let t_pso = start.elapsed().as_secs_f64();
-    stages.push(StageReport::new(
+    let swarm_report = StageReport::new(
         "swarm",
         "collic particle swarm",
         p.stop,
@@ -334,14 +364,17 @@ pub fn calibrate_checkpointed(
         p.generations.len(),
         n_pso,
         p.best_cost,
-    ));
+    );
+    stages.push(match (restored, resumed_at) {
+        (Some(whole), Some(at)) => swarm_report.resumed(at, whole),
+        _ => swarm_report,
+    });
 
     // 2-3. Local searches and the fine refinement.
-    let out = match opts.local_method {
-        LocalMethod::LeastSquares if problem.objective.metric == Metric::Mse => {
-            least_squares(&ctx, &p.generations, &mut stages)?
-        }
-        _ => legacy_local(&ctx, &p.best, p.best_cost, &p.generations, &mut stages),
+    let out = if least_squares_path {
+        least_squares(&ctx, local_ck.as_ref(), &p.generations, &mut stages)?
+    } else {
+        legacy_local(&ctx, &p.best, p.best_cost, &p.generations, &mut stages)
     };
     let n_ref = ctx.evf.evaluations() + out.n_map_fine;
     let t_ref = start.elapsed().as_secs_f64() - t_pso;
@@ -534,6 +567,36 @@ pub fn calibrate_checkpointed(
     })
 }
 
+/// Generations of the swarm of a warm-started least-squares fit.
+pub const WARM_GENERATIONS: usize = 3;
+/// Multi-start searches of a warm-started least-squares fit.
+pub const WARM_STARTS: usize = 2;
+
+/// The options of a warm-started least-squares fit (issue 16 item 3; `None`
+/// for a cold fit, a `full_search` warm start or another local method,
+/// which keep `opts`): the warm points already sit in the right basin, so
+/// the swarm (seeded with them) runs at most [`WARM_GENERATIONS`]
+/// generations, the delay slices are skipped (the points know the delay),
+/// at most [`WARM_STARTS`] multi-start searches run (the best distinct
+/// points of the short history: the warm points and the best the swarm
+/// found around them) and one fine search. The restart round stays: when
+/// the fit ends far above the noise (a warm start from another subject)
+/// it searches again from other points of the history.
+fn warm_policy(problem: &Problem, opts: &CalibrationOptions) -> Option<CalibrationOptions> {
+    let w = opts.warm_start.as_ref()?;
+    let least_squares =
+        opts.local_method == LocalMethod::LeastSquares && problem.objective.metric == Metric::Mse;
+    if w.full_search || w.points.is_empty() || !least_squares {
+        return None;
+    }
+    let mut o = opts.clone();
+    o.pso.max_generations = o.pso.max_generations.min(WARM_GENERATIONS);
+    o.delay_slice_width = 0.0;
+    o.starts = o.starts.min(WARM_STARTS);
+    o.fine_starts = 1;
+    Some(o)
+}
+
 /// The warm-start points of `opts.warm_start` in the swarm's search
 /// coordinates (empty without a warm start).
 fn warm_seeds(
@@ -682,6 +745,7 @@ fn gauss_newton(
 #[allow(clippy::type_complexity)]
 fn delay_slices(
     ctx: &Ctx<'_>,
+    ck: Option<&Arc<LocalCheckpoints>>,
     generations: &[Generation],
     stages: &mut Vec<StageReport>,
 ) -> Result<(Vec<(Vec<f64>, f64)>, usize), FitError> {
@@ -716,10 +780,13 @@ fn delay_slices(
         max_iterations: opts.start_iterations.min(6),
         ..coarse_lm_options(opts)
     };
-    let before = ctx.evs.evaluations();
-    let results: Vec<RefineResult> = (0..n)
-        .into_par_iter()
-        .map(|k| -> Result<RefineResult, FitError> {
+    let (results, evaluations, resumed) = lm_batch(
+        ctx,
+        ck,
+        "delay_slices",
+        false,
+        n,
+        |k, hook| -> Result<LmResult, FitError> {
             let centre = lo + (2 * k + 1) as f64 * half;
             let sliced = crate::optim::Sliced {
                 inner: &ctx.evs,
@@ -732,23 +799,38 @@ fn delay_slices(
                 .map(|p| p.0.clone())
                 .unwrap_or_else(|| best.clone());
             let sb = sliced.bounds(b)?;
-            let r =
-                levenberg_marquardt(&sliced, &sb, &sliced.narrow(&start), &lm, ctx.start, None)?;
-            Ok(RefineResult {
-                best: sliced.widen(&r.result.best),
-                ..r.result
+            let r = levenberg_marquardt_checkpointed(
+                &sliced,
+                &sb,
+                &sliced.narrow(&start),
+                &lm,
+                ctx.start,
+                None,
+                hook,
+            )?;
+            Ok(LmResult {
+                result: RefineResult {
+                    best: sliced.widen(&r.result.best),
+                    ..r.result
+                },
+                residuals: vec![],
+                jacobian: None,
             })
-        })
-        .collect::<Result<_, _>>()?;
-    let evaluations = ctx.evs.evaluations() - before;
-    stages.push(stage_of(
-        "delay_slices",
-        &format!(
-            "collic bounded Levenberg-Marquardt, {} held (search step)",
-            opts.delay_parameter
+        },
+    )?;
+    let results: Vec<RefineResult> = results.into_iter().map(|r| r.result).collect();
+    stages.push(resumed_stage(
+        stage_of(
+            "delay_slices",
+            &format!(
+                "collic bounded Levenberg-Marquardt, {} held (search step)",
+                opts.delay_parameter
+            ),
+            &results,
+            evaluations,
         ),
-        &results,
-        evaluations,
+        ck,
+        resumed,
     ));
     Ok((
         results
@@ -758,6 +840,72 @@ fn delay_slices(
             .collect(),
         evaluations,
     ))
+}
+
+/// A batch of `n` parallel Levenberg–Marquardt searches of the local
+/// stages (`run(k, hook)` runs search `k`), checkpointed through `ck` (see
+/// [`LocalCheckpoints`]): replayed when the resumed checkpoint finished
+/// it, continued when it was running. Returns the results in order, their
+/// simulations and whether the batch came from the checkpoint
+/// (`Some(true)`: whole, `Some(false)`: continued).
+#[allow(clippy::type_complexity)]
+fn lm_batch(
+    ctx: &Ctx<'_>,
+    ck: Option<&Arc<LocalCheckpoints>>,
+    stage: &str,
+    fine: bool,
+    n: usize,
+    run: impl Fn(usize, Option<LmCheckpoint>) -> Result<LmResult, FitError> + Sync,
+) -> Result<(Vec<LmResult>, usize, Option<bool>), FitError> {
+    let total = |rs: &[LmResult]| rs.iter().map(|r| r.result.evaluations).sum::<usize>();
+    let Some(ck) = ck else {
+        let rs: Vec<LmResult> = (0..n)
+            .into_par_iter()
+            .map(|k| run(k, None))
+            .collect::<Result<_, _>>()?;
+        let ev = total(&rs);
+        return Ok((rs, ev, None));
+    };
+    let counts = |e: &Evaluator<'_>| (e.evaluations(), e.diverged());
+    match ck.begin(stage, fine, n, counts(&ctx.evs), counts(&ctx.evf))? {
+        BatchStart::Replayed(rs) => {
+            let ev = total(&rs);
+            Ok((rs, ev, Some(true)))
+        }
+        BatchStart::Run(slots, resumed) => {
+            let rs: Vec<LmResult> = slots
+                .into_par_iter()
+                .enumerate()
+                .map(|(k, slot)| {
+                    let from = match slot {
+                        SearchSlot::Done { result } => return Ok(result),
+                        SearchSlot::Running { solver, state } => Some((solver, state)),
+                        SearchSlot::Pending => None,
+                    };
+                    let r = run(k, Some(ck.hook(k, from)))?;
+                    ck.done(k, &r);
+                    Ok(r)
+                })
+                .collect::<Result<_, FitError>>()?;
+            if !ctx.cancelled() {
+                ck.finish(&rs, counts(&ctx.evs), counts(&ctx.evf));
+            }
+            let ev = total(&rs);
+            Ok((rs, ev, resumed.then_some(false)))
+        }
+    }
+}
+
+/// `report` marked as resumed from `ck`'s checkpoint when `resumed`.
+fn resumed_stage(
+    report: StageReport,
+    ck: Option<&Arc<LocalCheckpoints>>,
+    resumed: Option<bool>,
+) -> StageReport {
+    match (resumed, ck.and_then(|c| c.resumed_at())) {
+        (Some(whole), Some(at)) => report.resumed(at, whole),
+        _ => report,
+    }
 }
 
 /// The Levenberg–Marquardt settings of a multi-start search at the search step.
@@ -778,6 +926,7 @@ fn coarse_lm_options(opts: &CalibrationOptions) -> LmOptions {
 /// the noise level.
 fn least_squares(
     ctx: &Ctx<'_>,
+    ck: Option<&Arc<LocalCheckpoints>>,
     generations: &[Generation],
     stages: &mut Vec<StageReport>,
 ) -> Result<LocalOutcome, FitError> {
@@ -802,7 +951,7 @@ fn least_squares(
     let mut n_local = 0;
     // Continuation in the delay: the best slice of each delay joins the
     // candidates of the first round.
-    let slices = delay_slices(ctx, generations, stages)?;
+    let slices = delay_slices(ctx, ck, generations, stages)?;
     n_local += slices.1;
     for round in 0..=opts.restarts {
         if ctx.cancelled() {
@@ -824,12 +973,20 @@ fn least_squares(
         if starts.is_empty() {
             break;
         }
-        let before = ctx.evs.evaluations();
-        let results: Vec<LmResult> = starts
-            .par_iter()
-            .map(|(x0, _)| levenberg_marquardt(&ctx.evs, bounds, x0, &coarse_opts, ctx.start, None))
-            .collect::<Result<_, _>>()?;
-        n_local += ctx.evs.evaluations() - before;
+        let stage = if round == 0 { "multi_start" } else { "restart" };
+        let (results, evaluations, resumed) =
+            lm_batch(ctx, ck, stage, false, starts.len(), |k, hook| {
+                levenberg_marquardt_checkpointed(
+                    &ctx.evs,
+                    bounds,
+                    &starts[k].0,
+                    &coarse_opts,
+                    ctx.start,
+                    None,
+                    hook,
+                )
+            })?;
+        n_local += evaluations;
         for (x0, _) in &starts {
             avoid.push(ctx.map.to_u(x0));
         }
@@ -837,11 +994,15 @@ fn least_squares(
         for c in &coarse {
             avoid.push(ctx.map.to_u(&c.best));
         }
-        stages.push(stage_of(
-            if round == 0 { "multi_start" } else { "restart" },
-            "collic bounded Levenberg-Marquardt (search step)",
-            &coarse,
-            ctx.evs.evaluations() - before,
+        stages.push(resumed_stage(
+            stage_of(
+                stage,
+                "collic bounded Levenberg-Marquardt (search step)",
+                &coarse,
+                evaluations,
+            ),
+            ck,
+            resumed,
         ));
         if let Some(b) = best_of(&coarse) {
             ctx.report("local", coarse.len(), ctx.total_evaluations(), b);
@@ -876,7 +1037,6 @@ fn least_squares(
         if ctx.cancelled() || cands.is_empty() {
             break;
         }
-        let before = ctx.evf.evaluations();
         // The parallel fine searches report only improvements of the best
         // cost so far (one monotone `refine` series).
         let best_seen = Mutex::new(f64::INFINITY);
@@ -895,10 +1055,12 @@ fn least_squares(
             }
         };
         let fwd = ctx.progress.map(|_| &merged as &ProgressFn<'_>);
-        let runs: Vec<LmResult> = cands
-            .par_iter()
-            .map(|x0| levenberg_marquardt(&ctx.evf, bounds, x0, &fine_opts, ctx.start, fwd))
-            .collect::<Result<_, _>>()?;
+        let (runs, evaluations, resumed) =
+            lm_batch(ctx, ck, "fine", true, cands.len(), |k, hook| {
+                levenberg_marquardt_checkpointed(
+                    &ctx.evf, bounds, &cands[k], &fine_opts, ctx.start, fwd, hook,
+                )
+            })?;
         if fine_start_cost.is_none() {
             fine_start_cost = runs
                 .iter()
@@ -906,11 +1068,15 @@ fn least_squares(
                 .min_by(f64::total_cmp);
         }
         let rs: Vec<RefineResult> = runs.iter().map(|r| r.result.clone()).collect();
-        stages.push(stage_of(
-            "fine",
-            "collic bounded Levenberg-Marquardt (fine step)",
-            &rs,
-            ctx.evf.evaluations() - before,
+        stages.push(resumed_stage(
+            stage_of(
+                "fine",
+                "collic bounded Levenberg-Marquardt (fine step)",
+                &rs,
+                evaluations,
+            ),
+            ck,
+            resumed,
         ));
         if let Some(b) = best_of(&rs) {
             ctx.report("fine", rs.len(), ctx.total_evaluations(), b);

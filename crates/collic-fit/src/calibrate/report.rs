@@ -120,6 +120,12 @@ pub struct StageReport {
     pub evaluations: usize,
     /// Best cost after the stage (at the stage's fidelity).
     pub best_cost: f64,
+    /// Resumed from a checkpoint (issue 16): the evaluations (all
+    /// stages) the checkpoint had when this stage continued from it.
+    /// With `reason` [`StopReason::ResumedFrom`] the whole stage came from
+    /// the checkpoint; otherwise it was continued from there to `stop`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resumed_from: Option<usize>,
 }
 
 impl StageReport {
@@ -142,7 +148,19 @@ impl StageReport {
             iterations,
             evaluations,
             best_cost,
+            resumed_from: None,
         }
+    }
+
+    /// Marks the stage as resumed from a checkpoint taken after
+    /// `evaluations` simulations; `whole`: the stage was entirely done by
+    /// the earlier attempt (`reason` becomes `resumed_from`).
+    pub fn resumed(mut self, evaluations: usize, whole: bool) -> StageReport {
+        self.resumed_from = Some(evaluations);
+        if whole {
+            self.reason = StopReason::ResumedFrom;
+        }
+        self
     }
 }
 

@@ -160,6 +160,16 @@ impl Lm {
         })
     }
 
+    /// The stop the last iteration decided (`None`: still running).
+    pub fn stop(&self) -> Option<Stop> {
+        self.log.stop
+    }
+
+    /// Evaluations of this search so far.
+    pub fn evaluations(&self) -> usize {
+        self.log.evaluations
+    }
+
     fn h(&self) -> f64 {
         self.opts.fd_step.clamp(1e-12, 0.1)
     }
@@ -375,6 +385,52 @@ pub struct LmResult {
     pub jacobian: Option<Vec<Vec<f64>>>,
 }
 
+/// Called with the solver and its state after every completed iteration
+/// of a checkpointed search ([`LmCheckpoint`]).
+pub type LmSaveFn = dyn Fn(&Lm, &LmState) + Send + Sync;
+
+/// Checkpointing of one Levenberg–Marquardt search (issue 16): argmin's
+/// checkpointing hook calls `save` after every iteration; `resume` (a
+/// solver and state saved so) continues the search exactly where it was,
+/// its evaluation count and history included.
+pub struct LmCheckpoint {
+    /// Continue from this solver and state.
+    pub resume: Option<(Lm, LmState)>,
+    /// Receives every iteration's solver and state.
+    pub save: std::sync::Arc<LmSaveFn>,
+}
+
+impl argmin::core::checkpointing::Checkpoint<Lm, LmState> for LmCheckpoint {
+    fn save(&self, solver: &Lm, state: &LmState) -> Result<(), Error> {
+        // A cancelled iteration is no state to resume from.
+        if solver.stop() != Some(Stop::Cancelled) {
+            (self.save)(solver, state);
+        }
+        Ok(())
+    }
+
+    fn load(&self) -> Result<Option<(Lm, LmState)>, Error> {
+        Ok(self.resume.clone())
+    }
+
+    fn frequency(&self) -> argmin::core::checkpointing::CheckpointingFrequency {
+        argmin::core::checkpointing::CheckpointingFrequency::Always
+    }
+}
+
+/// The state as a checkpoint needs it: the copies of the residuals and
+/// Jacobian (the solver keeps its own) taken out.
+pub fn lean_state(state: &LmState) -> LmState {
+    let mut s = state.clone();
+    let _ = s.take_residuals();
+    let _ = s.take_prev_residuals();
+    let _ = s.take_jacobian();
+    let _ = s.take_prev_jacobian();
+    let _ = s.take_hessian();
+    let _ = s.take_prev_hessian();
+    s
+}
+
 /// Run [`Lm`] from `x0` with argmin's Executor; `progress` receives every
 /// accepted iteration as phase `refine`.
 pub fn levenberg_marquardt(
@@ -385,10 +441,36 @@ pub fn levenberg_marquardt(
     start: Instant,
     progress: Option<&ProgressFn<'_>>,
 ) -> Result<LmResult, FitError> {
+    levenberg_marquardt_checkpointed(f, bounds, x0, opts, start, progress, None)
+}
+
+/// [`levenberg_marquardt`] with a checkpoint after every iteration and
+/// resumption from one (see [`LmCheckpoint`]; `x0` is ignored when
+/// resuming).
+pub fn levenberg_marquardt_checkpointed(
+    f: &dyn BatchCost,
+    bounds: &Bounds,
+    x0: &[f64],
+    opts: &LmOptions,
+    start: Instant,
+    progress: Option<&ProgressFn<'_>>,
+    checkpoint: Option<LmCheckpoint>,
+) -> Result<LmResult, FitError> {
     let solver = Lm::new(bounds.clone(), opts.clone(), x0);
     let max = opts.max_iterations as u64;
     let oracle = Oracle { f, progress, start };
-    let (s, st) = run_solver(oracle, solver, |s: LmState| s.max_iters(max))?;
+    let (s, st) = match checkpoint {
+        None => run_solver(oracle, solver, |s: LmState| s.max_iters(max))?,
+        Some(hook) => {
+            let res = argmin::core::Executor::new(oracle, solver)
+                .configure(|s: LmState| s.max_iters(max))
+                .checkpointing(hook)
+                .ctrlc(false)
+                .run()
+                .map_err(|e| FitError::Optimiser(format!("{e:#}")))?;
+            (res.solver, res.state)
+        }
+    };
     let jacobian = s.jacobian_physical();
     let stop = s
         .log

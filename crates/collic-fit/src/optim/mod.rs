@@ -79,7 +79,10 @@ pub mod swarm;
 
 pub use bounds::{Bounds, Mapped, SearchMap, Sliced};
 pub use hessian::{fd_hessian, spd_inverse, spd_solve, symmetric_eigenvalues, HessianAt};
-pub use lm::{levenberg_marquardt, Lm, LmOptions, LmResult, LmState};
+pub use lm::{
+    lean_state, levenberg_marquardt, levenberg_marquardt_checkpointed, Lm, LmCheckpoint, LmOptions,
+    LmResult, LmSaveFn, LmState,
+};
 pub use local::{
     nelder_mead, pattern_search, refine, Bfgs, Compass, LocalState, NelderMead, RefineOptions,
     RefineResult, RefineStep,
@@ -259,6 +262,12 @@ pub enum StopReason {
     Cancelled,
     /// The stage was disabled or skipped.
     Skipped,
+    /// The stage was done by an earlier attempt and restored from its
+    /// checkpoint (nothing run in this attempt; the detailed `stop` is
+    /// the one the earlier attempt recorded). Serialised `resumed_from`
+    /// (`resumed-from` is read too).
+    #[serde(alias = "resumed-from")]
+    ResumedFrom,
 }
 
 impl StopReason {
@@ -271,6 +280,7 @@ impl StopReason {
             StopReason::Iterations => "iterations",
             StopReason::Cancelled => "cancelled",
             StopReason::Skipped => "skipped",
+            StopReason::ResumedFrom => "resumed_from",
         }
     }
 
