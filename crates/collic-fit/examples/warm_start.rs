@@ -2,9 +2,10 @@
 //! fitted cold and warm-started from the first trace's fit (its point and
 //! standard errors as the spread, 5 samples around it). Prints the
 //! simulations each fit needed (in all and per stage), its final cost, and
-//! the simulations the warm fit needed to reach the cold fit's final cost
+//! the simulations each fit needed to reach the cold fit's final cost
 //! (within 0.1 %): those before its fine stage plus the fine simulations
-//! up to the first fine iterate at or below that cost.
+//! up to the first fine iterate (or the end of the first fine batch) at or
+//! below that cost.
 //!
 //! `cargo run --release -p collic-fit --example warm_start [controller] [--full-search]`
 //! (default `pd`; the synthetic subject of the DiL paper, 0.3 mm noise;
@@ -62,17 +63,34 @@ fn fit(
     let mut opts = p.options;
     opts.warm_start = warm;
     let series = Mutex::new(vec![]);
-    // `refine` reports the fine step's own evaluations (the fine stage
-    // follows every search-step stage unless a restart round runs).
     let record = |pr: &Progress<'_>| {
-        if pr.phase == "refine" {
+        if matches!(pr.phase, "fine" | "refine") {
             if let Ok(mut s) = series.lock() {
-                s.push((pr.evaluations, pr.best_cost));
+                s.push((pr.phase, pr.evaluations, pr.best_cost));
             }
         }
     };
     let f = calibrate(&p.problem, &opts, None, Some(&record)).expect("fit");
-    (f, series.into_inner().unwrap_or_default())
+    // `refine` (every accepted fine iteration) reports the fine step's own
+    // evaluations, after every search-step stage (unless a restart round
+    // runs); `fine` (after each batch of fine searches) all of them.
+    let before_fine = f.evaluations.pso + f.evaluations.local_searches;
+    let series = series
+        .into_inner()
+        .unwrap_or_default()
+        .into_iter()
+        .map(|(phase, e, c)| {
+            (
+                if phase == "refine" {
+                    before_fine + e
+                } else {
+                    e
+                },
+                c,
+            )
+        })
+        .collect();
+    (f, series)
 }
 
 fn main() {
@@ -135,11 +153,11 @@ fn main() {
         if f.stages.iter().any(|s| s.stage == "restart") {
             return None; // a restart round interleaves search-step runs
         }
-        let before_fine = f.evaluations.pso + f.evaluations.local_searches;
         series
             .iter()
-            .find(|(_, c)| *c <= target)
-            .map(|(e, _)| before_fine + e)
+            .filter(|(_, c)| *c <= target)
+            .map(|(e, _)| *e)
+            .min()
     };
     let target = cold.cost * 1.001;
     match (
