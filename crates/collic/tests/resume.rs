@@ -290,3 +290,119 @@ fn killed_worker_resumes_from_checkpoint_on_postgres_with_two_workers() {
         std::panic::resume_unwind(panic);
     }
 }
+
+/// Waits until the job's stored checkpoint is inside a multi-start
+/// Levenberg–Marquardt stage (`multi_start` or the `restart` round), past
+/// half of the local simulations the reference job needed.
+fn wait_local(
+    rt: &tokio::runtime::Runtime,
+    store: &Store,
+    id: &str,
+    reference: &Value,
+) -> collic_store::Checkpoint {
+    let ev = &reference["result"]["provenance"]["evaluations"];
+    let pso = ev["pso"].as_i64().expect("pso");
+    let total = ev["total"].as_i64().expect("total");
+    let t0 = Instant::now();
+    loop {
+        if let Some(c) = rt.block_on(store.checkpoint(id)).expect("checkpoint") {
+            if std::env::var("DEBUG_CK").is_ok() {
+                println!("{} {}", c.stage, c.evaluations);
+            }
+            let local = c.stage == "multi_start" || c.stage == "restart";
+            if local && 2 * (c.evaluations - pso) >= total - pso {
+                return c;
+            }
+        }
+        let j = rt.block_on(store.job(id)).expect("job");
+        assert!(
+            j.status != JobStatus::Succeeded,
+            "the job ended before the kill: {j:?}"
+        );
+        assert!(t0.elapsed() < Duration::from_secs(120), "{j:?}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// SIGKILL inside a multi-start Levenberg–Marquardt stage (SQLite): the
+/// restarted worker resumes from that stage's checkpoint (finished
+/// searches kept, running ones from their last iteration) and ends with
+/// the uninterrupted job's result; the restarted attempt runs exactly the
+/// simulations the uninterrupted job ran after that checkpoint; the swarm
+/// says it was resumed.
+#[test]
+fn killed_inside_the_local_stage_resumes_from_its_checkpoint_on_sqlite() {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let db = dir.path().join("c.db").to_string_lossy().to_string();
+    let t = trace();
+    let (mut server, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], &db);
+    let addr = addr_of(&line);
+    let (code, r) = http(&addr, "POST", "/calibrations", &job("ref", &t));
+    assert_eq!(code, 202, "{r}");
+    let reference = wait_final(
+        &addr,
+        r["id"].as_str().expect("id"),
+        Duration::from_secs(180),
+    );
+    assert_eq!(reference["status"], "succeeded", "{reference}");
+    let (code, r) = http(&addr, "POST", "/calibrations", &job("victim", &t));
+    assert_eq!(code, 202, "{r}");
+    let id = r["id"].as_str().expect("id").to_string();
+    let store = rt.block_on(Store::connect(&db)).expect("store");
+    let seen = wait_local(&rt, &store, &id, &reference);
+    server.0.kill().expect("kill -9");
+    server.0.wait().expect("reap");
+    let ck = rt
+        .block_on(store.checkpoint(&id))
+        .expect("checkpoint")
+        .expect("a checkpoint was stored");
+    assert!(ck.evaluations >= seen.evaluations);
+    assert!(
+        ["multi_start", "fine", "restart"].contains(&ck.stage.as_str()),
+        "{}",
+        ck.stage
+    );
+    rt.block_on(store.close());
+    let (_server, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], &db);
+    let addr = addr_of(&line);
+    let resumed = wait_final(&addr, &id, Duration::from_secs(180));
+    assert_eq!(resumed["status"], "succeeded", "{resumed}");
+    assert_eq!(resumed["attempts"], 2, "{resumed}");
+    let (a, b) = (&reference["result"], &resumed["result"]);
+    assert_eq!(a["parameters"], b["parameters"], "same parameters");
+    assert_eq!(a["cost"], b["cost"], "same cost");
+    let total = a["provenance"]["evaluations"]["total"]
+        .as_i64()
+        .expect("total");
+    assert_eq!(
+        b["provenance"]["evaluations"]["total"].as_i64(),
+        Some(total)
+    );
+    let from = &b["provenance"]["resumed_from"];
+    assert_eq!(from["stage"], json!(ck.stage), "{from}");
+    assert_eq!(from["evaluations"].as_i64(), Some(ck.evaluations), "{from}");
+    let this = b["provenance"]["simulations_this_attempt"]
+        .as_i64()
+        .expect("this attempt");
+    assert_eq!(this, total - ck.evaluations, "only what came after");
+    println!(
+        "uninterrupted {total} simulations; killed in {} with its checkpoint at {}: \
+         {this} simulations after the restart",
+        ck.stage, ck.evaluations
+    );
+    let reasons = resumed["stop_reasons"].as_array().expect("stop reasons");
+    assert_eq!(reasons[0]["stage"], "swarm", "{resumed}");
+    assert_eq!(reasons[0]["reason"], "resumed_from", "{resumed}");
+    let stages = b["provenance"]["stages"].as_array().expect("stages");
+    assert!(
+        stages
+            .iter()
+            .any(|s| s["stage"] == "multi_start"
+                && s["resumed_from"].as_i64() == Some(ck.evaluations)),
+        "{stages:?}"
+    );
+}
