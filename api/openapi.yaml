@@ -390,7 +390,10 @@ paths:
         `files` parts (repeatable, the part's filename is the file's name)
         and/or one `archive` part (`.zip`, `.tar.gz`, `.tgz` or `.tar`) of CSV,
         C3D and NBDL-format run files (NBDL runs are CSV files with the NBDL
-        columns). Archives are unpacked in memory: nothing is written outside
+        columns; their jobs fit the scenario `nbdl-frontal` built from the file
+        itself, whatever scenario the template names, and drop the template's
+        `window` and `channels`; a template `nbdl-frontal:options` keeps its
+        options). Archives are unpacked in memory: nothing is written outside
         the store. Every file is read at once: a file that is not a readable
         trace (bad CSV, not a C3D) gets jobs that are failed from the start,
         with a reason naming the file, and is listed in `failed_at_submit`;
@@ -731,6 +734,36 @@ components:
         seed: {type: integer, minimum: 0, default: 1}
         min_stim: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0}
         trace: {$ref: '#/components/schemas/TraceSpec'}
+        warm_start: {$ref: '#/components/schemas/WarmStart'}
+    WarmStart:
+      type: object
+      additionalProperties: false
+      description: |
+        Warm start (issue 16): seed the swarm with known points. The service
+        resolves `parameter_set` (a stored set's values) and `cluster_run` +
+        `cluster` (that cluster's centroid, its standard deviations as the
+        spread, 5 samples unless given) into `points` before the job is
+        queued; an unknown id is a 422 naming `warm_start/parameter_set`,
+        `warm_start/cluster_run` or `warm_start/cluster`. A least-squares fit
+        (MSE objective, smooth controller) then spends less: a swarm of at
+        most 3 generations seeded with the points, no delay slices, at most 2
+        multi-start searches, one fine search (`full_search: true` keeps the
+        cold pipeline and only seeds its swarm).
+      properties:
+        parameter_set: {type: string, description: A parameter set id.}
+        cluster_run: {type: string, description: A cluster run id.}
+        cluster: {type: integer, minimum: 0, default: 0, description: The cluster of `cluster_run`.}
+        points:
+          type: array
+          maxItems: 1000
+          items: {type: object, additionalProperties: {type: number}}
+          description: Points (free parameter -> value); a missing parameter takes the middle of its bounds.
+        spread:
+          type: object
+          additionalProperties: {type: number}
+          description: Standard deviation per parameter for `samples`.
+        samples: {type: integer, minimum: 0, maximum: 1000, description: 'Points drawn uniformly within +-2 spreads of the first point.'}
+        full_search: {type: boolean, default: false}
     TraceSpec:
       type: object
       additionalProperties: false
@@ -961,7 +994,10 @@ components:
       required: [stage, reason]
       properties:
         stage: {type: string, description: 'swarm, delay_slices, multi_start, restart, space_mapping, fine'}
-        reason: {type: string, enum: [budget, stagnation, tolerance, iterations, cancelled, skipped]}
+        reason:
+          type: string
+          enum: [budget, stagnation, tolerance, iterations, cancelled, skipped, resumed_from]
+          description: 'resumed_from: the stage was done entirely by an earlier attempt of the job and restored from its checkpoint (`stop` is the stop that attempt recorded).'
         stop: {type: string, description: 'The detailed stop (max_evaluations, stagnation, function_tolerance, step_tolerance, gradient, line_search, target_cost, max_generations, cancelled, disabled).'}
     ParameterSetPage:
       type: object
@@ -1470,13 +1506,20 @@ components:
               description: 'Per controller: {cluster_run_id, url, n_sets, k, silhouette, parameters, points, clusters} or {error}.'
     CampaignSummary:
       type: object
-      required: [id, url, controllers, files, cluster_state, created_at]
+      required: [id, url, controllers, files, jobs, finished, counts, cluster_state, created_at]
       properties:
         id: {type: string}
         url: {type: string}
         name: {type: [string, 'null']}
         controllers: {type: array, items: {type: string}}
         files: {type: integer}
+        jobs: {type: integer, description: Jobs of the campaign (files x controllers).}
+        finished: {type: integer, description: Jobs that ended (succeeded, failed or cancelled).}
+        counts:
+          type: object
+          description: Jobs by status.
+          required: [queued, running, succeeded, failed, cancelled]
+          additionalProperties: {type: integer}
         cluster_state: {type: string}
         created_at: {type: string, format: date-time}
     CampaignPage:

@@ -257,6 +257,29 @@ impl Store {
         Page::from_rows(rows, CampaignRow::into_campaign, total, limit, offset)
     }
 
+    /// Job counts by status (`queued`, `running`, ...; only statuses that
+    /// occur) of each campaign of `campaign_ids` (one grouped query each).
+    pub async fn campaign_status_counts(
+        &self,
+        campaign_ids: &[String],
+    ) -> Result<std::collections::HashMap<String, std::collections::BTreeMap<String, i64>>> {
+        let mut out = std::collections::HashMap::new();
+        for id in campaign_ids {
+            let rows: Vec<(String, i64)> = db!(self, |p| {
+                Ok(sqlx::query_as(
+                    "SELECT j.status, COUNT(*) FROM campaign_jobs c \
+                     JOIN calibration_jobs j ON j.id = c.job_id \
+                     WHERE c.campaign_id = $1 GROUP BY j.status",
+                )
+                .bind(id)
+                .fetch_all(p)
+                .await?)
+            })?;
+            out.insert(id.clone(), rows.into_iter().collect());
+        }
+        Ok(out)
+    }
+
     /// Every job of a campaign in order, with its source file.
     pub async fn campaign_jobs(&self, campaign_id: &str) -> Result<Vec<CampaignJob>> {
         self.campaign(campaign_id).await?;

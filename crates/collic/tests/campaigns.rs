@@ -316,3 +316,421 @@ fn scenario(rt: &tokio::runtime::Runtime, url: &str) {
         t_start.elapsed().as_secs_f64()
     );
 }
+
+/// Sends a JSON request; returns the status and the JSON body.
+fn send_json(addr: &str, method: &str, path: &str, body: &Value) -> (u16, Value) {
+    let body = body.to_string();
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(60))).ok();
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    s.write_all(req.as_bytes()).expect("write");
+    let mut resp = String::new();
+    s.read_to_string(&mut resp).expect("read");
+    let status = resp
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let body = resp.split_once("\r\n\r\n").map(|x| x.1).unwrap_or("");
+    (status, serde_json::from_str(body).unwrap_or(Value::Null))
+}
+
+fn wait_job(addr: &str, id: &str) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let (code, v) = get(addr, &format!("/calibrations/{id}"));
+        assert_eq!(code, 200, "{v}");
+        if matches!(
+            v["status"].as_str(),
+            Some("succeeded" | "failed" | "cancelled")
+        ) {
+            return v;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "job {id}: {v}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The problem's field errors (`errors[].field`).
+fn fields(v: &Value) -> Vec<String> {
+    v["errors"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e["field"].as_str().map(str::to_string))
+        .collect()
+}
+
+fn serve_sqlite(dir: &std::path::Path) -> (Proc, String) {
+    let db = dir.join("c.db").to_string_lossy().to_string();
+    let (p, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], &db);
+    let addr = line
+        .trim()
+        .rsplit("http://")
+        .next()
+        .expect("addr")
+        .to_string();
+    (p, addr)
+}
+
+/// Issue 16 item 3 through `collic serve` and the real FitRunner (SQLite):
+/// a calibration warm-started from a stored parameter set and one from a
+/// cluster run's centroid and spread get those points as their warm start
+/// (the swarm's first generation holds the set's point; the warm policy
+/// skips the delay slices the cold fit ran); unknown ids and clusters are
+/// 422s naming the field.
+#[test]
+fn warm_starts_from_a_parameter_set_and_a_cluster_run_through_the_runner() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let trace = synth(dir.path(), 0.4);
+    let (_server, addr) = serve_sqlite(dir.path());
+    let job = |subject: &str, warm: Option<Value>| {
+        let mut v = json!({
+            "subject": subject, "controller": "pd", "scenario": "dil-braking", "seed": 3,
+            "window": {"start_s": 1.0, "end_s": 1.4}, "bounds": {"tau": [0.1, 0.13]},
+            "optimiser": {"swarm_size": 6, "generations": 3, "refine": false},
+            "trace": {"format": "csv", "content": trace},
+        });
+        if let Some(w) = warm {
+            v["warm_start"] = w;
+        }
+        v
+    };
+    let (code, r) = send_json(&addr, "POST", "/calibrations", &job("cold", None));
+    assert_eq!(code, 202, "{r}");
+    let cold = wait_job(&addr, r["id"].as_str().expect("id"));
+    assert_eq!(cold["status"], "succeeded", "{cold}");
+    let set_id = cold["parameter_set_id"].as_str().expect("set").to_string();
+    let point = cold["result"]["parameters"].clone();
+    let stages = |v: &Value| -> Vec<String> {
+        v["result"]["provenance"]["stages"]
+            .as_array()
+            .expect("stages")
+            .iter()
+            .map(|s| s["stage"].as_str().unwrap_or("").to_string())
+            .collect()
+    };
+    assert!(stages(&cold).contains(&"delay_slices".to_string()));
+
+    // From the stored parameter set.
+    let (code, r) = send_json(
+        &addr,
+        "POST",
+        "/calibrations",
+        &job("from-set", Some(json!({"parameter_set": set_id}))),
+    );
+    assert_eq!(code, 202, "{r}");
+    let warm = wait_job(&addr, r["id"].as_str().expect("id"));
+    assert_eq!(warm["status"], "succeeded", "{warm}");
+    assert_eq!(warm["config"]["warm_start"]["points"][0], point, "{warm}");
+    let settings = &warm["result"]["provenance"]["settings"];
+    assert_eq!(settings["warm_start"]["points"][0], point);
+    assert!(
+        !stages(&warm).contains(&"delay_slices".to_string()),
+        "the warm policy skips the delay slices: {:?}",
+        stages(&warm)
+    );
+    assert!(
+        settings["starts"].as_u64().expect("starts") <= 2,
+        "{settings}"
+    );
+    // The swarm's first generation holds the warm point.
+    let names = ["k_p", "k_d", "tau"];
+    let want: Vec<f64> = names
+        .iter()
+        .map(|n| point[*n].as_f64().expect("value"))
+        .collect();
+    let gen0 = &warm["result"]["provenance"]["curves"]["swarm"]["generations"][0]["positions"];
+    let found = gen0.as_array().expect("positions").iter().any(|p| {
+        let p: Vec<f64> = p
+            .as_array()
+            .expect("position")
+            .iter()
+            .filter_map(Value::as_f64)
+            .collect();
+        p.len() == 3
+            && p.iter()
+                .zip(&want)
+                .all(|(a, b)| (a - b).abs() <= 1e-9 * b.abs().max(1.0))
+    });
+    assert!(found, "warm point {want:?} not in generation 0: {gen0}");
+
+    // From a cluster run's centroid and spread.
+    let (code, run) = send_json(
+        &addr,
+        "POST",
+        "/clusters",
+        &json!({"controller": "pd", "k": 1}),
+    );
+    assert_eq!(code, 201, "{run}");
+    let run_id = run["id"].as_str().expect("run id").to_string();
+    let centroid = run["result"]["clusters"][0]["centroid"].clone();
+    assert!(centroid.is_object(), "{run}");
+    let (code, r) = send_json(
+        &addr,
+        "POST",
+        "/calibrations",
+        &job(
+            "from-cluster",
+            Some(json!({"cluster_run": run_id, "cluster": 0})),
+        ),
+    );
+    assert_eq!(code, 202, "{r}");
+    let from_cluster = wait_job(&addr, r["id"].as_str().expect("id"));
+    assert_eq!(from_cluster["status"], "succeeded", "{from_cluster}");
+    let w = &from_cluster["config"]["warm_start"];
+    assert_eq!(w["points"][0], centroid, "{w}");
+    assert_eq!(w["samples"], 5, "{w}");
+    assert!(
+        w["spread"]
+            .as_object()
+            .is_some_and(|s| s.contains_key("k_p")),
+        "{w}"
+    );
+
+    // Bad references: 422 naming the field; nothing queued.
+    for (warm, field) in [
+        (
+            json!({"parameter_set": "no-such-set"}),
+            "warm_start/parameter_set",
+        ),
+        (
+            json!({"cluster_run": "no-such-run"}),
+            "warm_start/cluster_run",
+        ),
+        (
+            json!({"cluster_run": run_id, "cluster": 7}),
+            "warm_start/cluster",
+        ),
+        (
+            json!({"points": [{"k_p": 0.4}], "seeds": 3}),
+            "warm_start/seeds",
+        ),
+        (json!({"points": [{"k_p": "high"}]}), "warm_start"),
+        (json!({}), "warm_start"),
+        (
+            json!({"points": [{"k_p": 0.4}], "full_search": "yes"}),
+            "warm_start/full_search",
+        ),
+    ] {
+        let (code, v) = send_json(
+            &addr,
+            "POST",
+            "/calibrations",
+            &job("bad", Some(warm.clone())),
+        );
+        assert_eq!(code, 422, "{warm}: {v}");
+        assert!(
+            fields(&v).iter().any(|f| f.starts_with(field)),
+            "{warm}: expected {field} in {v}"
+        );
+    }
+    let (_, list) = get(&addr, "/calibrations?subject=bad");
+    assert_eq!(list["total"].as_u64().unwrap_or(0), 0, "{list}");
+}
+
+/// Marker positions (mm) of a head moving by `dx` along x relative to a
+/// sled standing still: `HEAD` and `SLED`, one frame per sample.
+fn c3d_of(dx: &[f64], rate: f32) -> Vec<u8> {
+    let frames: Vec<Vec<([f32; 3], bool)>> = dx
+        .iter()
+        .map(|d| {
+            vec![
+                ([1100.0 + *d as f32, 20.0, 950.0], true),
+                ([1000.0, 20.0, 300.0], true),
+            ]
+        })
+        .collect();
+    collic_fit::c3d::write_c3d(&["HEAD", "SLED"], &frames, rate).expect("c3d")
+}
+
+/// The `name` column and the sample rate of a CSV trace.
+fn column(csv: &str, name: &str) -> (Vec<f64>, f64) {
+    let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let j = header
+        .iter()
+        .position(|h| *h == name)
+        .unwrap_or_else(|| panic!("no column {name} in {header:?}"));
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|c| c.parse().expect("number")).collect())
+        .collect();
+    let dt = rows[1][0] - rows[0][0];
+    (rows.iter().map(|r| r[j]).collect(), 1.0 / dt)
+}
+
+/// Issue 16 item 4 on SQLite: a campaign with a CSV trace, the same trace
+/// as a real C3D file (written by collic-fit's C3D writer, read by the
+/// runner's C3D reader) and, when `$COLLIC_SHARED` has one, an NBDL run
+/// file: every job succeeds; the NBDL run's job fits the `nbdl-frontal`
+/// scenario built from the file, not the template's `dil-braking` (nor its
+/// window); `GET /campaigns` lists the campaign with its counts by status.
+#[test]
+fn campaign_with_csv_c3d_and_nbdl_files_on_sqlite() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let csv = synth(dir.path(), 0.45);
+    let (dx, rate) = column(&csv, "head_dx_platform_mm");
+    assert!(
+        dx[0].abs() < 1e-9,
+        "the synthetic trace starts at 0: {}",
+        dx[0]
+    );
+    let c3d = c3d_of(&dx, rate as f32);
+    let csv_path = dir.path().join("s01.csv");
+    let c3d_path = dir.path().join("s01.c3d");
+    std::fs::write(&csv_path, &csv).expect("write csv");
+    std::fs::write(&c3d_path, &c3d).expect("write c3d");
+    let mut paths = vec![csv_path, c3d_path];
+    let mut files = vec![
+        json!({"file": "s01.csv", "subject": "s01"}),
+        json!({"file": "s01.c3d", "subject": "s01",
+               "trace": {"head_marker": "HEAD", "platform_marker": "SLED", "axis": "x"}}),
+    ];
+    let shared = std::env::var("COLLIC_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| root().join("../shared"));
+    let nbdl = std::fs::read_dir(shared.join("data/nbdl-8g-frontal"))
+        .ok()
+        .and_then(|d| {
+            let mut runs: Vec<PathBuf> = d
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+                .collect();
+            runs.sort();
+            runs.into_iter().next()
+        });
+    match &nbdl {
+        Some(p) => {
+            let to = dir.path().join("nbdl_run.csv");
+            std::fs::copy(p, &to).expect("copy the NBDL run");
+            paths.push(to);
+            files.push(json!({"file": "nbdl_run.csv", "subject": "n01"}));
+        }
+        None => println!("SKIP (NBDL part): no run under $COLLIC_SHARED/data/nbdl-8g-frontal"),
+    }
+    let manifest = json!({
+        "name": "formats",
+        "controllers": ["pd"],
+        "config": {
+            "scenario": "dil-braking", "objective": "mse", "seed": 5,
+            "window": {"start_s": 1.0, "end_s": 1.4},
+            "optimiser": {"swarm_size": 6, "generations": 3, "refine": false},
+        },
+        "files": files,
+    });
+    let manifest_path = dir.path().join("manifest.json");
+    std::fs::write(&manifest_path, manifest.to_string()).expect("manifest");
+    let (_server, addr) = serve_sqlite(dir.path());
+    let out = Command::new(env!("CARGO_BIN_EXE_collic"))
+        .current_dir(root())
+        .args(["campaign", "submit", "--server", &format!("http://{addr}")])
+        .arg("--manifest")
+        .arg(&manifest_path)
+        .args(&paths)
+        .output()
+        .expect("campaign submit");
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let created: Value = serde_json::from_slice(&out.stdout).expect("submit JSON");
+    let n = paths.len() as u64;
+    assert_eq!(created["jobs"], n, "{created}");
+    assert_eq!(created["queued"], n, "{created}");
+    let formats: Vec<&str> = created["files"]
+        .as_array()
+        .expect("files")
+        .iter()
+        .filter_map(|f| f["format"].as_str())
+        .collect();
+    assert_eq!(&formats[..2], ["csv", "c3d"], "{created}");
+    if nbdl.is_some() {
+        assert_eq!(formats[2], "nbdl", "{created}");
+    }
+    let id = created["id"].as_str().expect("id").to_string();
+
+    // The list has counts by status, consistent with the campaign's.
+    let (code, list) = get(&addr, "/campaigns");
+    assert_eq!(code, 200, "{list}");
+    let item = &list["items"][0];
+    assert_eq!(item["id"], json!(id), "{list}");
+    assert_eq!(item["jobs"], n, "{item}");
+    let sum: u64 = ["queued", "running", "succeeded", "failed", "cancelled"]
+        .iter()
+        .map(|s| item["counts"][*s].as_u64().expect("count"))
+        .sum();
+    assert_eq!(sum, n, "{item}");
+
+    let out = Command::new(env!("CARGO_BIN_EXE_collic"))
+        .current_dir(root())
+        .args([
+            "campaign",
+            "status",
+            "--server",
+            &format!("http://{addr}"),
+            &id,
+        ])
+        .args(["--wait", "--timeout-secs", "600"])
+        .output()
+        .expect("campaign status");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let done: Value = serde_json::from_slice(&out.stdout).expect("status JSON");
+    assert_eq!(done["counts"]["succeeded"], n, "{done}");
+    let jobs = done["jobs"].as_array().expect("jobs");
+    let job_of = |file: &str| -> Value {
+        let j = jobs.iter().find(|j| j["file"] == file).expect("job");
+        get(
+            &addr,
+            &format!("/calibrations/{}", j["id"].as_str().expect("id")),
+        )
+        .1
+    };
+    let (a, b) = (job_of("s01.csv"), job_of("s01.c3d"));
+    // The C3D file went through the C3D reader: its own trace format, and
+    // (the same motion to f32 precision) a fit like the CSV's.
+    assert_eq!(b["config"]["trace"]["format"], "c3d", "{b}");
+    let (ca, cb) = (
+        a["result"]["cost"].as_f64().expect("cost"),
+        b["result"]["cost"].as_f64().expect("cost"),
+    );
+    println!(
+        "CSV job cost {ca:.6e} {}, C3D job cost {cb:.6e} {}",
+        a["result"]["parameters"], b["result"]["parameters"]
+    );
+    // A noise-free trace: both fit to (nearly) nothing; the C3D's f32
+    // marker coordinates (about 1e-4 mm) leave a residual of that order.
+    assert!(ca < 1e-6 && cb < 1e-6, "{ca} vs {cb}");
+    for p in ["k_p", "k_d", "tau"] {
+        let (x, y) = (
+            a["result"]["parameters"][p].as_f64().expect("value"),
+            b["result"]["parameters"][p].as_f64().expect("value"),
+        );
+        assert!((x - y).abs() <= 0.01 * x.abs(), "{p}: CSV {x}, C3D {y}");
+    }
+    assert_eq!(a["config"]["scenario"], "dil-braking");
+    if nbdl.is_some() {
+        let c = job_of("nbdl_run.csv");
+        assert_eq!(c["status"], "succeeded", "{c}");
+        assert_eq!(c["config"]["scenario"], "nbdl-frontal", "{c}");
+        assert!(
+            c["config"]["window"].is_null(),
+            "the template's window dropped: {c}"
+        );
+        let stages = &c["result"]["provenance"]["stages"];
+        assert!(stages.is_array(), "{c}");
+        // fitted on the file's own scenario (its model: the NBDL variant)
+        assert_eq!(c["result"]["model_id"], "hyoid-1.2-nbdl", "{c}");
+    }
+    let (_, list) = get(&addr, "/campaigns");
+    assert_eq!(list["items"][0]["counts"]["succeeded"], n, "{list}");
+    assert_eq!(list["items"][0]["finished"], n, "{list}");
+}

@@ -534,6 +534,25 @@ fn check_file(state: &AppState, name: &str, bytes: &[u8], trace: &Map<String, Va
     }
 }
 
+/// An NBDL run file is its own scenario: the job's scenario becomes
+/// `nbdl-frontal` (built from the uploaded file by the runner, as for an
+/// NBDL run posted to `/calibrations`). A template scenario
+/// `nbdl-frontal:options` is kept with its options; any other template
+/// scenario is replaced, and its `window` and `channels` (which belong to
+/// that scenario) are dropped.
+fn nbdl_scenario(cfg: &mut Map<String, Value>) {
+    let own = cfg
+        .get("scenario")
+        .and_then(Value::as_str)
+        .is_some_and(|s| s == "nbdl-frontal" || s.starts_with("nbdl-frontal:"));
+    if !own {
+        cfg.insert("scenario".into(), json!("nbdl-frontal"));
+        cfg.remove("window");
+        cfg.remove("channels");
+        cfg.remove("weights");
+    }
+}
+
 fn merge(base: &mut Map<String, Value>, over: &Map<String, Value>) {
     for (k, v) in over {
         base.insert(k.clone(), v.clone());
@@ -673,6 +692,9 @@ fn build_jobs(state: &AppState, m: &Manifest, files: &[UploadedFile]) -> ApiResu
             if let Some(over) = m.controller_config.get(c) {
                 merge(&mut cfg, over);
             }
+            if check.kind == "nbdl" {
+                nbdl_scenario(&mut cfg);
+            }
             cfg.insert("subject".into(), json!(e.subject));
             cfg.insert("controller".into(), json!(c));
             cfg.insert("trace".into(), Value::Object(trace_spec.clone()));
@@ -772,16 +794,35 @@ pub(super) async fn list_campaigns(
     let q = query(q)?;
     let (limit, offset) = page_bounds(q.limit, q.offset)?;
     let page = state.store().list_campaigns(limit, offset).await?;
+    let ids: Vec<String> = page.items.iter().map(|c| c.id.clone()).collect();
+    let by_campaign = state.store().campaign_status_counts(&ids).await?;
     let items: Vec<Value> = page
         .items
         .iter()
         .map(|c| {
+            // Every status, 0 when none of its jobs has it (as GET /campaigns/{id}).
+            let mut counts: BTreeMap<&str, i64> =
+                JobStatus::ALL.iter().map(|s| (s.as_str(), 0)).collect();
+            for (status, n) in by_campaign.get(&c.id).into_iter().flatten() {
+                if let Some(slot) = counts.get_mut(status.as_str()) {
+                    *slot += n;
+                }
+            }
+            let jobs: i64 = counts.values().sum();
+            let finished: i64 = JobStatus::ALL
+                .iter()
+                .filter(|s| s.is_final())
+                .map(|s| counts[s.as_str()])
+                .sum();
             json!({
                 "id": c.id,
                 "url": format!("/campaigns/{}", c.id),
                 "name": c.name,
                 "controllers": c.controllers,
                 "files": c.files.as_array().map(Vec::len).unwrap_or(0),
+                "jobs": jobs,
+                "finished": finished,
+                "counts": counts,
                 "cluster_state": c.cluster_state,
                 "created_at": rfc3339(c.created_at),
             })
@@ -1095,8 +1136,9 @@ async fn cluster_one(
 /// item 3) before it is queued: `{"parameter_set": id}` becomes that set's
 /// values, `{"cluster_run": id, "cluster": k}` the cluster's centroid with
 /// its spread (standard deviations; `samples` points drawn around it,
-/// default 5), `{"points": [...]}` stays. `spread` / `samples` may be given
-/// with any of them. Unknown ids are a 422 naming the field.
+/// default 5), `{"points": [...]}` stays. `spread` / `samples` /
+/// `full_search` may be given with any of them. Unknown ids are a 422
+/// naming the field.
 pub(crate) async fn resolve_warm_start(state: &AppState, config: &mut Value) -> ApiResult<()> {
     let Some(w) = config.get("warm_start").cloned() else {
         return Ok(());
@@ -1117,6 +1159,7 @@ pub(crate) async fn resolve_warm_start(state: &AppState, config: &mut Value) -> 
         "points",
         "spread",
         "samples",
+        "full_search",
     ];
     for k in obj.keys() {
         if !KEYS.contains(&k.as_str()) {
@@ -1194,10 +1237,21 @@ pub(crate) async fn resolve_warm_start(state: &AppState, config: &mut Value) -> 
             "gives no point: parameter_set, cluster_run or points",
         )]));
     }
+    let full_search = match obj.get("full_search") {
+        None | Some(Value::Null) => false,
+        Some(Value::Bool(b)) => *b,
+        Some(_) => {
+            return Err(ApiError::invalid(vec![err(
+                "warm_start/full_search",
+                "must be true or false",
+            )]))
+        }
+    };
     config["warm_start"] = json!({
         "points": points,
         "spread": spread,
         "samples": samples.unwrap_or(0).min(1000),
+        "full_search": full_search,
     });
     Ok(())
 }
