@@ -15,9 +15,14 @@
 //!
 //! The verdict is the worst of the findings. The ratio compares the fit's
 //! residual with what noise alone leaves (`rms / noise`, about 1 at the
-//! right optimum); it is floored by the polish level (the residual at
-//! which a noise-free fit counts as exact, `sqrt(polish_tolerance)` times
-//! the target's rms), so a noise-free trace fitted exactly is `good`. A
+//! right optimum). The noise estimate is floored ([`residual_floor`]) by
+//! the larger of the polish level (the residual at which a noise-free fit
+//! counts as exact, `sqrt(polish_tolerance)` times the target's rms) and
+//! the resolution floor [`RESOLUTION`] times the target's rms: a
+//! noise-free trace has a noise estimate of about 0, and without a floor
+//! any residual at all, even the step-wise switching of the on/off reflex
+//! near its truth, would read as many times the noise. So a noise-free
+//! trace fitted to within a fraction of a percent of its size is `good`. A
 //! fit in a wrong basin leaves a residual several times the noise: the
 //! PD corner basin of issue 12 (cost 1.56 mm^2 at 0.3 mm noise) has a ratio
 //! above 4. The noise estimate reads the measured samples' high-frequency
@@ -32,6 +37,16 @@ use serde::{Deserialize, Serialize};
 pub const RATIO_SUSPECT: f64 = 1.5;
 /// Residual rms above this multiple of the noise makes a fit `poor`.
 pub const RATIO_POOR: f64 = 5.0;
+/// Resolution floor of the noise estimate, as a fraction of the target's
+/// rms: no fit is asked to explain a trace better than 0.2 % of its own
+/// size. For the `dil-braking` head x (rms about 25 mm) that is 0.05 mm,
+/// six times below the 0.3 mm noise of the population benchmark and below
+/// what optical motion capture resolves, so a noisy trace is judged
+/// against its own noise as before; a noise-free trace (noise estimate
+/// about 0) is judged against 0.05 mm, which an exact-law reflex fit that
+/// reached its truth meets (its cost jumps as switching instants move
+/// from one integrator stage to the next).
+pub const RESOLUTION: f64 = 2e-3;
 /// Correlation of two parameters beyond which they count as not
 /// separately identifiable.
 pub const MAX_CORRELATION: f64 = 0.99;
@@ -108,7 +123,7 @@ pub struct TargetResidual {
     pub rms: f64,
     /// Noise estimate of the measured samples (null when too few).
     pub noise_std: Option<f64>,
-    /// `rms / max(noise, polish floor)` (null without a noise estimate).
+    /// `rms / max(noise, residual_floor)` (null without a noise estimate).
     pub ratio: Option<f64>,
 }
 
@@ -174,6 +189,18 @@ pub fn noise_std(v: &[f64]) -> Option<f64> {
     Some(mad(d2, 6.0).min(mad(d3, 20.0)))
 }
 
+/// The floor of a target's noise estimate in the residual check: the
+/// larger of `sqrt(polish_tolerance)` and [`RESOLUTION`] times the rms of
+/// the measured values (0 for an empty target).
+pub fn residual_floor(values: &[f64], polish_tolerance: f64) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let ms = values.iter().map(|v| v * v).sum::<f64>() / values.len() as f64;
+    let ms = if ms.is_finite() { ms } else { 0.0 };
+    (polish_tolerance.max(0.0).sqrt()).max(RESOLUTION) * ms.sqrt()
+}
+
 /// What [`assess`] reads about a finished fit.
 #[derive(Debug, Clone, Copy)]
 pub struct Evidence<'a> {
@@ -232,22 +259,24 @@ pub fn assess(objective: &Objective, e: &Evidence<'_>) -> Quality {
         let t = targets.get(k);
         let noise = t.and_then(|t| t.noise_std);
         let floor = t
-            .map(|t| {
-                let ms = t.values.iter().map(|v| v * v).sum::<f64>() / t.values.len().max(1) as f64;
-                (e.polish_tolerance.max(0.0) * ms).sqrt()
-            })
+            .map(|t| residual_floor(&t.values, e.polish_tolerance))
             .unwrap_or(0.0);
         let ratio = noise.map(|n| rms / n.max(floor).max(1e-300));
         match ratio {
             Some(r) => {
                 let sev = sev_of_ratio(r);
                 if sev > Verdict::Good {
+                    let n = noise.unwrap_or(0.0);
+                    let against = if floor > n {
+                        format!("the residual floor {floor:.3} {unit} (the trace's noise estimate is only {n:.3} {unit})")
+                    } else {
+                        format!("the trace's noise estimate {n:.3} {unit}")
+                    };
                     add(
                         "residual",
                         sev,
                         format!(
-                            "residual {rms:.3} {unit} rms is {r:.1} x the trace's noise estimate {:.3} {unit} ({channel}): the fit does not explain the data down to its noise (a wrong basin, or a controller that cannot follow the data)",
-                            noise.unwrap_or(0.0)
+                            "residual {rms:.3} {unit} rms is {r:.1} x {against} ({channel}): the fit does not explain the data down to its noise (a wrong basin, or a controller that cannot follow the data)",
                         ),
                     );
                 }
@@ -491,5 +520,47 @@ mod tests {
         assert_eq!(verdict(0.4, Stop::Gradient).verdict, Verdict::Good);
         // far above: poor whatever the stop
         assert_eq!(verdict(2.0, Stop::Stagnation).verdict, Verdict::Poor);
+    }
+
+    #[test]
+    fn a_noise_free_trace_is_judged_against_the_resolution_floor() {
+        use crate::optim::Stop;
+        let mut o = objective();
+        o.cases[0].targets[0].noise_std = Some(1e-9);
+        let values = o.cases[0].targets[0].values.clone();
+        let floor = residual_floor(&values, 1e-7);
+        let ms = values.iter().map(|v| v * v).sum::<f64>() / values.len() as f64;
+        assert!(
+            (floor / (RESOLUTION * ms.sqrt()) - 1.0).abs() < 1e-12,
+            "{floor}"
+        );
+        let params = [("k_p".to_string(), 0.4, 0.0, 5.0, false)];
+        let verdict = |rms: f64| {
+            let r = [("t".into(), "head_dx_platform_m".into(), "mm".into(), rms)];
+            assess(
+                &o,
+                &Evidence {
+                    params: &params,
+                    std_errors: None,
+                    correlation: None,
+                    uncertainty_ran: false,
+                    rms: &r,
+                    final_stop: Stop::MaxGenerations,
+                    cancelled: false,
+                    polish_tolerance: 1e-7,
+                    alternatives: &[],
+                    cost: rms * rms,
+                },
+            )
+        };
+        // a residual at the floor: good (and the iteration limit is moot)
+        let q = verdict(floor);
+        assert_eq!(q.verdict, Verdict::Good, "{q:?}");
+        assert!((q.residuals[0].ratio.unwrap() - 1.0).abs() < 1e-9);
+        // well above it: not good, however small the noise estimate
+        assert_eq!(verdict(3.0 * floor).verdict, Verdict::Suspect);
+        assert_eq!(verdict(10.0 * floor).verdict, Verdict::Poor);
+        // an empty target has no floor
+        assert_eq!(residual_floor(&[], 1e-7), 0.0);
     }
 }

@@ -12,7 +12,8 @@
 //!   uncertainty, quality);
 //! - [`SmoothReflex`]: the smoothed reflex of the global phases;
 //! - [`Fit`] and its parts: the report;
-//! - [`synthesise`]: synthesised traces.
+//! - [`synthesise`]: synthesised traces;
+//! - [`population`]: the population robustness benchmark (issue 12).
 //!
 //! Cancellation (an [`AtomicBool`](std::sync::atomic::AtomicBool)) is
 //! checked before every evaluation and ends the calibration with the
@@ -21,6 +22,7 @@
 mod evaluator;
 mod options;
 mod pipeline;
+pub mod population;
 mod problem;
 mod report;
 mod smooth;
