@@ -1219,9 +1219,6 @@ fn legacy_local(
             let mut ranked: Vec<&RefineResult> = local.iter().collect();
             ranked.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
             for l in ranked {
-                if cands.len() >= opts.fine_starts.max(1) {
-                    break;
-                }
                 let u = ctx.map.to_u(&l.best);
                 let far = cands
                     .iter()
@@ -1239,22 +1236,20 @@ fn legacy_local(
             for (_, c) in cands.iter_mut().filter(|(_, c)| c.is_none()) {
                 *c = fc.next().flatten();
             }
+            // Rank by the fine, exact-law cost: the smoothed search-step
+            // cost can rank a distant basin first.
+            cands.sort_by(|a, b| {
+                a.1.unwrap_or(f64::INFINITY)
+                    .total_cmp(&b.1.unwrap_or(f64::INFINITY))
+            });
+            cands.truncate(opts.fine_starts.max(1));
             for (x0, c0) in &cands {
                 let Some(c0) = *c0 else { continue };
                 if ctx.cancelled() || fine_runs.iter().any(|r| r.best_cost <= ctx.target) {
                     break;
                 }
-                fine_runs.push(nelder_mead(
-                    evf,
-                    bounds,
-                    x0,
-                    c0,
-                    &ctx.rel_steps(x0, 0.03),
-                    0.02,
-                    opts.refine.max_iterations,
-                    ctx.target,
-                    ctx.start,
-                ));
+                let run = polish_exact(ctx, evf, x0, c0);
+                fine_runs.push(run);
                 if let Some(r) = fine_runs.last() {
                     ctx.report("fine", fine_runs.len(), ctx.total_evaluations(), r);
                 }
@@ -1297,4 +1292,254 @@ fn legacy_local(
         n_map_coarse,
         n_map_fine,
     }
+}
+
+/// Relative scales of [`scaled_gauss_newton`] in the reflex's fine stage,
+/// largest first (fractions of each parameter's distance from its lower
+/// bound): the bowl of the exact-law cost is about 0.1 % wide.
+const POLISH_SCALES: [f64; 3] = [1e-2, 3e-3, 1e-3];
+/// Evaluation budget of [`scaled_gauss_newton`] in the reflex's fine stage.
+const POLISH_EVALUATIONS: usize = 100;
+/// Gauss-Newton iterations at one scale of [`scaled_gauss_newton`].
+const POLISH_ITERATIONS: usize = 3;
+
+/// Least-squares polish of a cost that is jagged at small scales (the
+/// exact on/off reflex law at the fine step): Gauss-Newton on a residual
+/// model fitted over a stencil of width `h`, at the shrinking relative
+/// scales `scales` (`h_i = s * (x_i - lo_i)`, at least `s` times 0.5 % of
+/// the bound width), at most `max_evaluations` runs.
+///
+/// The exact reflex law switches on or off at the integrator's stages, so
+/// its response, and the cost, change in jumps as a switching instant
+/// moves from one stage to the next (and a strain peak that grazes the
+/// threshold fires the reflex for a whole stage or not at all): within
+/// about 1e-4 of each parameter the cost is constant, a little further it
+/// jumps by tens of percent (and near the cliffs of the delay by several
+/// times), on top of a smooth bowl only about 0.1 % wide (cost within 10 %
+/// of its minimum). Finite differences at a small step see the jumps; a
+/// simplex on them stalls. Here the residual vector is fitted by a linear
+/// model (least squares, intercept and Jacobian) through the centre and
+/// the `2 d` stencil points `x +- h e_i`, i.e. a Jacobian and a residual
+/// averaged over the stencil, which follow the bowl and not the jumps;
+/// the Gauss-Newton step of that model (bounded to `4 h` per axis) and its
+/// half are tried, the best point evaluated so far becomes the centre, and
+/// the scale shrinks when the step no longer improves it. Every batch (the
+/// stencil, the two trial points) is evaluated in parallel.
+fn scaled_gauss_newton(
+    ctx: &Ctx<'_>,
+    f: &dyn BatchCost,
+    x0: &[f64],
+    c0: f64,
+    scales: &[f64],
+    max_evaluations: usize,
+) -> RefineResult {
+    let b = ctx.bounds();
+    let d = x0.len();
+    let t0 = f.evaluations();
+    let mut steps = vec![crate::optim::RefineStep {
+        iteration: 0,
+        params: x0.to_vec(),
+        cost: c0,
+        projected_gradient: f64::NAN,
+        step_length: 0.0,
+        evaluations: 0,
+        elapsed_s: ctx.start.elapsed().as_secs_f64(),
+    }];
+    let mut best = (x0.to_vec(), c0);
+    let mut stop = Stop::FunctionTolerance;
+    let ssq = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
+    let Some(Some(mut r_best)) = f.residuals(std::slice::from_ref(&best.0)).pop() else {
+        return RefineResult {
+            best: best.0,
+            best_cost: c0,
+            steps,
+            stop: Stop::Cancelled,
+            evaluations: f.evaluations() - t0,
+        };
+    };
+    best.1 = ssq(&r_best);
+    let mut iteration = 0;
+    'scales: for &s in scales {
+        for _ in 0..POLISH_ITERATIONS {
+            if f.cancelled() {
+                stop = Stop::Cancelled;
+                break 'scales;
+            }
+            if best.1 <= ctx.target {
+                stop = Stop::TargetCost;
+                break 'scales;
+            }
+            if f.evaluations() - t0 + 2 * d + 2 > max_evaluations {
+                stop = Stop::MaxEvaluations;
+                break 'scales;
+            }
+            let x = best.0.clone();
+            let h: Vec<f64> = (0..d)
+                .map(|i| s * (x[i] - b.lo()[i]).abs().max(5e-3 * b.width(i)))
+                .collect();
+            // stencil
+            let mut pts = vec![];
+            for i in 0..d {
+                for sign in [1.0, -1.0] {
+                    let mut p = x.clone();
+                    p[i] = (x[i] + sign * h[i]).clamp(b.lo()[i], b.hi()[i]);
+                    pts.push(p);
+                }
+            }
+            let rs: Option<Vec<Vec<f64>>> = f.residuals(&pts).into_iter().collect();
+            let Some(rs) = rs else {
+                stop = Stop::Cancelled;
+                break 'scales;
+            };
+            // linear model r(x + h z) = a + J z, least squares over the
+            // centre and the stencil (z in units of h)
+            let mut zs: Vec<Vec<f64>> = vec![vec![0.0; d]];
+            zs.extend(
+                pts.iter()
+                    .map(|p| (0..d).map(|i| (p[i] - x[i]) / h[i]).collect()),
+            );
+            let mut all_r: Vec<&Vec<f64>> = vec![&r_best];
+            all_r.extend(rs.iter());
+            let n = d + 1;
+            let mut ata = vec![vec![0.0; n]; n];
+            for z in &zs {
+                let row: Vec<f64> = std::iter::once(1.0).chain(z.iter().copied()).collect();
+                for p in 0..n {
+                    for q in 0..n {
+                        ata[p][q] += row[p] * row[q];
+                    }
+                }
+            }
+            let Some(inv) = spd_inverse(&ata) else {
+                break;
+            };
+            // coefficient vectors: coef[p] = sum_k (inv row_k)[p] r_k
+            let m = r_best.len();
+            let mut coef = vec![vec![0.0; m]; n];
+            for (z, r) in zs.iter().zip(&all_r) {
+                let row: Vec<f64> = std::iter::once(1.0).chain(z.iter().copied()).collect();
+                let w: Vec<f64> = (0..n)
+                    .map(|p| (0..n).map(|q| inv[p][q] * row[q]).sum())
+                    .collect();
+                for p in 0..n {
+                    for (c, v) in coef[p].iter_mut().zip(r.iter()) {
+                        *c += w[p] * v;
+                    }
+                }
+            }
+            let a = &coef[0];
+            let jac = &coef[1..];
+            let mut jtj = vec![vec![0.0; d]; d];
+            let mut jta = vec![0.0; d];
+            for i in 0..d {
+                for j in 0..d {
+                    jtj[i][j] = jac[i].iter().zip(&jac[j]).map(|(p, q)| p * q).sum();
+                }
+                jta[i] = jac[i].iter().zip(a).map(|(p, q)| p * q).sum();
+            }
+            for (i, row) in jtj.iter_mut().enumerate() {
+                row[i] += 1e-6 * row[i] + 1e-300;
+            }
+            let Some(jinv) = spd_inverse(&jtj) else {
+                break;
+            };
+            let mut z: Vec<f64> = (0..d)
+                .map(|i| -(0..d).map(|j| jinv[i][j] * jta[j]).sum::<f64>())
+                .collect();
+            let zmax = z.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if zmax > 4.0 {
+                for v in &mut z {
+                    *v *= 4.0 / zmax;
+                }
+            }
+            let trial = |t: f64| -> Vec<f64> {
+                (0..d)
+                    .map(|i| (x[i] + t * z[i] * h[i]).clamp(b.lo()[i], b.hi()[i]))
+                    .collect()
+            };
+            let tries = vec![trial(1.0), trial(0.5)];
+            let rt: Option<Vec<Vec<f64>>> = f.residuals(&tries).into_iter().collect();
+            let Some(rt) = rt else {
+                stop = Stop::Cancelled;
+                break 'scales;
+            };
+            let before = best.1;
+            let mut stepped = false;
+            for (k, (p, r)) in pts.iter().zip(rs).chain(tries.iter().zip(rt)).enumerate() {
+                let c = ssq(&r);
+                if c < best.1 {
+                    best = (p.clone(), c);
+                    r_best = r;
+                    stepped = k >= 2 * d;
+                }
+            }
+            iteration += 1;
+            steps.push(crate::optim::RefineStep {
+                iteration,
+                params: best.0.clone(),
+                cost: best.1,
+                projected_gradient: f64::NAN,
+                step_length: dist(&x, &best.0),
+                evaluations: f.evaluations() - t0,
+                elapsed_s: ctx.start.elapsed().as_secs_f64(),
+            });
+            if !stepped || best.1 > before * (1.0 - 1e-3) {
+                // the model's step no longer helps at this scale
+                continue 'scales;
+            }
+        }
+    }
+    RefineResult {
+        best: best.0,
+        best_cost: best.1,
+        steps,
+        stop,
+        evaluations: f.evaluations() - t0,
+    }
+}
+
+/// Chain two results of successive searches (the second started at the
+/// first's best).
+fn chain(mut a: RefineResult, b: RefineResult) -> RefineResult {
+    let off = a.evaluations;
+    let it = a.steps.len();
+    a.steps.extend(b.steps.into_iter().skip(1).map(|mut s| {
+        s.iteration += it;
+        s.evaluations += off;
+        s
+    }));
+    RefineResult {
+        best: b.best,
+        best_cost: b.best_cost,
+        steps: a.steps,
+        stop: b.stop,
+        evaluations: off + b.evaluations,
+    }
+}
+
+/// The exact-law fine polish of a reflex calibration: a Nelder–Mead
+/// simplex (steps 3 % of each value, `refine.max_iterations`) brings the
+/// start into the narrow bowl of the exact-law cost, then
+/// [`scaled_gauss_newton`] at [`POLISH_SCALES`] polishes it where the
+/// simplex stalls on the cost's jumps (MSE objectives; others keep the
+/// simplex result).
+fn polish_exact(ctx: &Ctx<'_>, evf: &Evaluator<'_>, x0: &[f64], c0: f64) -> RefineResult {
+    let b = ctx.bounds();
+    let r = nelder_mead(
+        evf,
+        b,
+        x0,
+        c0,
+        &ctx.rel_steps(x0, 0.03),
+        0.02,
+        ctx.opts.refine.max_iterations,
+        ctx.target,
+        ctx.start,
+    );
+    if !evf.has_residuals() || ctx.cancelled() || r.best_cost <= ctx.target {
+        return r;
+    }
+    let (x, c) = (r.best.clone(), r.best_cost);
+    let g = scaled_gauss_newton(ctx, evf, &x, c, &POLISH_SCALES, POLISH_EVALUATIONS);
+    chain(r, g)
 }
