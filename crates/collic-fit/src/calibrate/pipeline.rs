@@ -1219,6 +1219,9 @@ fn legacy_local(
             let mut ranked: Vec<&RefineResult> = local.iter().collect();
             ranked.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
             for l in ranked {
+                if cands.len() >= opts.fine_starts.max(1) {
+                    break;
+                }
                 let u = ctx.map.to_u(&l.best);
                 let far = cands
                     .iter()
@@ -1236,13 +1239,6 @@ fn legacy_local(
             for (_, c) in cands.iter_mut().filter(|(_, c)| c.is_none()) {
                 *c = fc.next().flatten();
             }
-            // Rank by the fine, exact-law cost: the smoothed search-step
-            // cost can rank a distant basin first.
-            cands.sort_by(|a, b| {
-                a.1.unwrap_or(f64::INFINITY)
-                    .total_cmp(&b.1.unwrap_or(f64::INFINITY))
-            });
-            cands.truncate(opts.fine_starts.max(1));
             for (x0, c0) in &cands {
                 let Some(c0) = *c0 else { continue };
                 if ctx.cancelled() || fine_runs.iter().any(|r| r.best_cost <= ctx.target) {
