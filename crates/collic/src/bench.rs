@@ -47,7 +47,12 @@ pub enum Case {
 
 /// Arguments of `collic bench`.
 #[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct BenchArgs {
+    /// `collic bench calibrate`: the calibration population benchmark
+    /// (without a subcommand: the simulation benchmarks below).
+    #[command(subcommand)]
+    command: Option<BenchCmd>,
     /// Model file.
     #[arg(long, default_value = DEFAULT_MODEL)]
     model: PathBuf,
@@ -74,6 +79,14 @@ pub struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+}
+
+/// Subcommands of `collic bench`.
+#[derive(clap::Subcommand)]
+pub enum BenchCmd {
+    /// Population robustness of the calibration (issue 12): fit every
+    /// subject of a PD or reflex population with the defaults.
+    Calibrate(crate::bench_calibrate::CalibrateBenchArgs),
 }
 
 const STEPS_MS: [f64; 10] = [0.125, 0.25, 0.5, 1.0, 2.0, 2.5, 4.0, 5.0, 10.0, 20.0];
@@ -358,6 +371,9 @@ fn mujoco(python: &Path, dir: &Path) -> Result<Vec<MujocoRow>, String> {
 
 /// Run the benchmarks.
 pub fn run(a: BenchArgs) -> Result<ExitCode> {
+    if let Some(BenchCmd::Calibrate(c)) = a.command {
+        return crate::bench_calibrate::run(c);
+    }
     let (_, sm) = load_model(&a.model)?;
     let on = |c: Case| a.cases.contains(&c);
     let shared =

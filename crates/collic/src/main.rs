@@ -1,5 +1,6 @@
 //! The `collic` command line.
 mod bench;
+mod bench_calibrate;
 mod campaign_cmd;
 mod cli;
 mod cluster_cmd;
