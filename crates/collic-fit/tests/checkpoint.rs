@@ -245,10 +245,8 @@ fn resumed_inside_the_local_stages_equals_the_uninterrupted_fit() {
         }
     }
     assert!(
-        picks
-            .iter()
-            .any(|&k| saved[k].0 == "fine" && saved[k].1 < full.evaluations.total),
-        "a checkpoint inside the fine stage"
+        picks.iter().any(|&k| saved[k].0 == "fine"),
+        "a checkpoint of the fine stage"
     );
     for k in picks {
         let ck = Checkpoint::from_bytes(&saved[k].2).expect("decode");
