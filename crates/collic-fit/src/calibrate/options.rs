@@ -184,7 +184,8 @@ pub const REFLEX_MAX_GENERATIONS: usize = 45;
 pub const REFLEX_START_ITERATIONS: usize = 10;
 /// Strain width of the smoothed reflex in the global phases.
 pub const REFLEX_SMOOTHING: f64 = 3e-3;
-/// Exact-law fine simplex searches of a reflex calibration.
+/// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
+/// calibration.
 pub const REFLEX_FINE_STARTS: usize = 1;
 
 impl Default for CalibrationOptions {
@@ -229,7 +230,10 @@ impl CalibrationOptions {
     ///   noise level;
     /// - the on/off `reflex`: a smoothed-reflex swarm (stall test 12
     ///   generations, at most 45), four multi-start simplex searches on the
-    ///   smoothed law, one exact-law fine simplex, no space mapping (the
+    ///   smoothed law, one exact-law fine simplex followed by a
+    ///   Gauss-Newton polish on a stencil-fitted residual model at shrinking
+    ///   scales (the exact law's cost jumps as switching instants move
+    ///   between integrator stages), no space mapping (the
     ///   smoothed coarse model is not a step-size perturbation of the fine
     ///   one);
     /// - rating objectives: swarm, four BFGS multi-starts, four passes of
