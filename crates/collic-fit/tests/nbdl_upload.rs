@@ -13,12 +13,7 @@ fn first_run() -> Option<(String, Vec<u8>)> {
         .map(PathBuf::from)
         .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
     let dir = shared.join("data/nbdl-8g-frontal");
-    let mut runs: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
-        .collect();
-    runs.sort();
+    let runs = collic_control::nbdl::run_files(&dir).ok()?;
     let p = runs.first()?;
     Some((
         p.file_name()?.to_string_lossy().into_owned(),

@@ -1374,12 +1374,7 @@ fn first_nbdl_run() -> Option<(String, Vec<u8>)> {
     let shared = std::env::var("COLLIC_SHARED")
         .map(PathBuf::from)
         .unwrap_or_else(|_| root().join("../shared"));
-    let mut runs: Vec<PathBuf> = std::fs::read_dir(shared.join("data/nbdl-8g-frontal"))
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
-        .collect();
-    runs.sort();
+    let runs = collic_control::nbdl::run_files(&shared.join("data/nbdl-8g-frontal")).ok()?;
     let p = runs.first()?;
     Some((
         p.file_name()?.to_string_lossy().into_owned(),
