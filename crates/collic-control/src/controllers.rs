@@ -21,19 +21,12 @@ fn check_len(what: &str, n: usize, model: &SimModel) -> Result<(), SimError> {
     Ok(())
 }
 
-/// Head-relative angular rates reordered to the angle order `[z, x, y]`.
+/// Angular rates `[x, y, z]` reordered to the angle order `[z, x, y]`
+/// (head-relative: in the T1 frame; head in space: in ground). The z
+/// component is exactly the rate of the first Z-X-Y angle; x and y are the
+/// rates of the other two for small angles.
 #[inline]
-fn rates_zxy(s: &Sensors<'_>, delay: f64) -> [f64; 3] {
-    let w = s.head_rates(delay);
-    [w[2], w[0], w[1]]
-}
-
-/// Head-in-space angular rates (ground frame) reordered to the angle order
-/// `[z, x, y]`. The z component is exactly the rate of the first Z-X-Y
-/// angle; x and y are the rates of the other two for small angles.
-#[inline]
-fn ground_rates_zxy(s: &Sensors<'_>, delay: f64) -> [f64; 3] {
-    let w = s.head_rates_ground(delay);
+fn zxy(w: [f64; 3]) -> [f64; 3] {
     [w[2], w[0], w[1]]
 }
 
@@ -290,10 +283,11 @@ impl PidCcr {
         }
     }
 
-    /// Angle errors `ref - angle(t - tau)`.
-    fn errors(&self, s: &Sensors<'_>) -> [f64; 3] {
-        let ang = s.head_angles(self.tau);
-        [0, 1, 2].map(|k| self.reference[k] - ang[k])
+    /// Angle errors `ref - angle(t - tau)` and the angular rates (angle
+    /// order), one history look-up for both.
+    fn errors_and_rates(&self, s: &Sensors<'_>) -> ([f64; 3], [f64; 3]) {
+        let (ang, w) = s.at_delay(self.tau).head_angles_and_rates();
+        ([0, 1, 2].map(|k| self.reference[k] - ang[k]), zxy(w))
     }
 
     /// The reference head angles `[pitch, roll, yaw]` (rad): those at the start of the run.
@@ -304,8 +298,7 @@ impl PidCcr {
 
 impl Controller for PidCcr {
     fn excite(&mut self, t: f64, s: &Sensors<'_>, u: &mut [f64]) {
-        let e = self.errors(s);
-        let rate = rates_zxy(s, self.tau);
+        let (e, rate) = self.errors_and_rates(s);
         u.copy_from_slice(&self.stim_init);
         for k in 0..3 {
             let g = self.gains[k];
@@ -352,7 +345,7 @@ impl Controller for PidCcr {
         3
     }
     fn state_rates(&mut self, _t: f64, s: &Sensors<'_>, dz: &mut [f64]) {
-        let e = self.errors(s);
+        let (e, _) = self.errors_and_rates(s);
         for k in 0..3 {
             let (z, lim) = (s.states[k], self.integral_limit(k));
             let saturated = (z >= lim && e[k] > 0.0) || (z <= -lim && e[k] < 0.0);
@@ -446,10 +439,12 @@ impl VcrCcr {
     /// whether the VCR is on (any head angle in space past the threshold).
     fn inputs(&self, s: &Sensors<'_>) -> ([[f64; 4]; 4], bool) {
         let g = self.gains;
-        let ang = self.head_rotation(s);
-        let rate = ground_rates_zxy(s, g.tau);
-        let active = ang.iter().any(|a| a.abs() > g.vcr_threshold);
+        // One history look-up for every signal (all at the same delay).
         let d = s.at_delay(g.tau);
+        let (a, w) = d.head_angles_and_rates_ground();
+        let ang = [0, 1, 2].map(|k| a[k] - self.reference[k]);
+        let rate = zxy(w);
+        let active = ang.iter().any(|a| a.abs() > g.vcr_threshold);
         let mut out = [[0.0; 4]; 4];
         for (grp, o) in out.iter_mut().enumerate() {
             let m = self.anatomy.monitored[grp];

@@ -1268,3 +1268,200 @@ fn the_shipped_nbdl_variant_is_nbdl_with_its_recorded_values() {
         assert!(all.contains(must), "provenance lacks `{must}`");
     }
 }
+
+// ---------------------------------------------------------------- delayed read path
+
+/// The excitations and state rates of a controller's law at one stage.
+type Law<C> = fn(&C, f64, &collic_sim::Sensors<'_>, &mut [f64], &mut [f64]);
+
+/// Runs `inner` and checks, at every stage, its excitations and state
+/// rates bit for bit against `law`: the same control law with every
+/// delayed signal read on its own (`Delayed::get`, the read path before
+/// the one-pass reads).
+struct PerSignal<C> {
+    inner: C,
+    law: Law<C>,
+    u: Vec<f64>,
+    dz: Vec<f64>,
+    checked: usize,
+    /// Stages with a non-zero state rate, and with one past the fourth
+    /// (VCR-CCR: the VCR integrals, non-zero only while the VCR is on).
+    nonzero: usize,
+    nonzero_past_4: usize,
+}
+
+impl<C: collic_sim::Controller> collic_sim::Controller for PerSignal<C> {
+    fn excite(&mut self, t: f64, s: &collic_sim::Sensors<'_>, u: &mut [f64]) {
+        self.inner.excite(t, s, u);
+        self.u.resize(u.len(), 0.0);
+        self.dz.resize(self.inner.states(), 0.0);
+        (self.law)(&self.inner, t, s, &mut self.u, &mut self.dz);
+        for (i, (a, b)) in u.iter().zip(&self.u).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "t {t}: muscle {i}: {a} vs {b}");
+        }
+        self.checked += 1;
+    }
+    fn init(
+        &mut self,
+        m: &SimModel,
+        s: &collic_sim::Sensors<'_>,
+    ) -> Result<(), collic_sim::SimError> {
+        self.inner.init(m, s)
+    }
+    fn max_delay(&self) -> f64 {
+        self.inner.max_delay()
+    }
+    fn states(&self) -> usize {
+        self.inner.states()
+    }
+    fn state_rates(&mut self, t: f64, s: &collic_sim::Sensors<'_>, dz: &mut [f64]) {
+        self.inner.state_rates(t, s, dz);
+        self.u.resize(s.layout.nm, 0.0);
+        self.dz.resize(dz.len(), 0.0);
+        (self.law)(&self.inner, t, s, &mut self.u, &mut self.dz);
+        for (k, (a, b)) in dz.iter().zip(&self.dz).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "t {t}: state {k}: {a} vs {b}");
+        }
+        self.nonzero += usize::from(dz.iter().any(|v| *v != 0.0));
+        self.nonzero_past_4 += usize::from(dz.iter().skip(4).any(|v| *v != 0.0));
+    }
+}
+
+/// [`PidCcr`]'s law, each delayed signal read on its own.
+fn pid_ccr_per_signal(
+    c: &PidCcr,
+    t: f64,
+    s: &collic_sim::Sensors<'_>,
+    u: &mut [f64],
+    dz: &mut [f64],
+) {
+    let (l, d) = (s.layout, s.at_delay(c.tau));
+    let r = c.reference();
+    let e: [f64; 3] = std::array::from_fn(|k| r[k] - d.get(l.head_angle(k)));
+    let w: [f64; 3] = std::array::from_fn(|k| d.get(l.head_rate(k)));
+    let rate = [w[2], w[0], w[1]];
+    u.copy_from_slice(&c.stim_init);
+    for k in 0..3 {
+        let g = c.gains[k];
+        let lim = if g.k_i > 0.0 { 1.0 / g.k_i } else { f64::INFINITY };
+        let z = s.states[k];
+        let saturated = (z >= lim && e[k] > 0.0) || (z <= -lim && e[k] < 0.0);
+        dz[k] = if g.k_i > 0.0 && !saturated { e[k] } else { 0.0 };
+        let integral = if g.k_i > 0.0 { z.clamp(-lim, lim) } else { 0.0 };
+        let o = g.k_p * e[k] + g.k_i * integral - g.k_d * rate[k];
+        if o == 0.0 || !o.is_finite() {
+            continue;
+        }
+        let v = &c.recruitment.axes[k][if o > 0.0 { 0 } else { 1 }].coefficients;
+        for (ui, ci) in u.iter_mut().zip(v) {
+            *ui += o.abs() * ci;
+        }
+    }
+    let cc = c.setpoint.at(t);
+    if cc > 0.0 {
+        for (ui, ci) in u.iter_mut().zip(&c.recruitment.ccr.coefficients) {
+            *ui += cc * ci;
+        }
+    }
+    for ui in u.iter_mut() {
+        *ui = ui.clamp(0.0, 1.0);
+    }
+}
+
+/// [`VcrCcr`]'s law, each delayed signal read on its own.
+fn vcr_ccr_per_signal(
+    c: &VcrCcr,
+    _t: f64,
+    s: &collic_sim::Sensors<'_>,
+    u: &mut [f64],
+    dz: &mut [f64],
+) {
+    let (g, l, d) = (c.gains, s.layout, s.at_delay(c.gains.tau));
+    let r = c.reference();
+    let ang: [f64; 3] = std::array::from_fn(|k| d.get(l.head_angle_ground(k)) - r[k]);
+    let w: [f64; 3] = std::array::from_fn(|k| d.get(l.head_rate_ground(k)));
+    let rate = [w[2], w[0], w[1]];
+    let active = ang.iter().any(|a| a.abs() > g.vcr_threshold);
+    u.copy_from_slice(&c.stim_init);
+    for grp in 0..4 {
+        let m = c.anatomy.monitored[grp];
+        let l0 = s.initial[l.length(m)];
+        let dl = d.get(l.length(m)) - l0;
+        let [sp, sr] = c.vcr_sign[grp];
+        let (stretch, stretch_rate) = (dl.abs(), dl.signum() * d.get(l.velocity(m)));
+        let (e, de) = (sp * ang[0] + sr * ang[1], sp * rate[0] + sr * rate[1]);
+        dz[grp] = stretch;
+        dz[4 + grp] = if active { e } else { 0.0 };
+        let ccr = g.ccr.k_p * stretch + g.ccr.k_i * s.states[grp] + g.ccr.k_d * stretch_rate;
+        let vcr = if active {
+            g.vcr.k_p * e + g.vcr.k_i * s.states[4 + grp] + g.vcr.k_d * de
+        } else {
+            0.0
+        };
+        let mult = if c.anatomy.role[m] == Role::Flexor {
+            g.flexor_gain
+        } else {
+            1.0
+        };
+        let (cc, v) = (
+            (mult * ccr).clamp(0.0, g.ccr_cap),
+            (mult * vcr).clamp(0.0, g.vcr_cap),
+        );
+        for &i in &c.anatomy.groups[grp] {
+            u[i] = (c.stim_init[i] + cc + v).clamp(0.0, 1.0);
+        }
+    }
+}
+
+/// PID-CCR and VCR-CCR read their delayed head (and monitored-muscle)
+/// signals in one pass per delay; their excitations and state rates at
+/// every stage of a dil-braking run are those of the per-signal reads, bit
+/// for bit (with the integral terms and the VCR on, at a delay inside the
+/// history and at none).
+#[test]
+fn head_angle_controllers_read_like_per_signal_reads() {
+    let f = fixture();
+    let sc = Scenario::builtin("dil-braking", &BTreeMap::new()).unwrap();
+    let mut o = sc.sim_options();
+    o.duration = 1.0;
+    o.dt = 2e-3;
+    o.output_interval = 2e-3;
+    o.channels = ChannelSet::minimal();
+    for tau in [0.0, 0.0213] {
+        let p = params(&[
+            ("tau", tau),
+            ("k_i_pitch", 2.0),
+            ("k_i_roll", 2.0),
+            ("k_i_yaw", 2.0),
+        ]);
+        let mut c = PerSignal {
+            inner: build_pid_ccr(&p, &f.model, &f.stim_init).unwrap(),
+            law: pid_ccr_per_signal,
+            u: vec![],
+            dz: vec![],
+            checked: 0,
+            nonzero: 0,
+            nonzero_past_4: 0,
+        };
+        simulate(&f.model, &sc.motion, &mut c, &o).unwrap();
+        assert!(c.checked > 1000 && c.nonzero > 100, "pid-ccr tau {tau}");
+        let p = params(&[
+            ("tau", tau),
+            ("vcr_threshold", 0.002),
+            ("k_i_vcr", 1.0),
+            ("k_i_ccr", 10.0),
+        ]);
+        let mut c = PerSignal {
+            inner: build_vcr_ccr(&p, &f.model, &f.stim_init).unwrap(),
+            law: vcr_ccr_per_signal,
+            u: vec![],
+            dz: vec![],
+            checked: 0,
+            nonzero: 0,
+            nonzero_past_4: 0,
+        };
+        simulate(&f.model, &sc.motion, &mut c, &o).unwrap();
+        assert!(c.checked > 1000 && c.nonzero > 100, "vcr-ccr tau {tau}");
+        assert!(c.nonzero_past_4 > 100, "vcr-ccr tau {tau}: VCR on in {} stages", c.nonzero_past_4);
+    }
+}

@@ -436,38 +436,39 @@ impl<'a> Sensors<'a> {
     /// Head angles relative to T1 `[about z, about x, about y]` (rad), delayed.
     #[inline]
     pub fn head_angles(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_angle(k)))
+        self.at_delay(delay).head_angles()
     }
 
     /// Head angular velocity relative to T1 in the T1 frame `[x, y, z]` (rad/s), delayed.
     #[inline]
     pub fn head_rates(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_rate(k)))
+        self.at_delay(delay).head_rates()
     }
 
     /// Head angles in space (ground) `[about z, about x, about y]` (rad), delayed:
     /// what the vestibular system senses.
     #[inline]
     pub fn head_angles_ground(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_angle_ground(k)))
+        self.at_delay(delay).head_angles_ground()
     }
 
     /// Head angular velocity in ground `[x, y, z]` (rad/s), delayed.
     #[inline]
     pub fn head_rates_ground(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_rate_ground(k)))
+        self.at_delay(delay).head_rates_ground()
     }
 
     /// Head linear acceleration (ground frame, m/s^2), delayed.
     #[inline]
     pub fn head_acceleration(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_acc(k)))
+        self.at_delay(delay).head_acceleration()
     }
+}
+
+/// `[a, b, c, d, e, f]` as `([a, b, c], [d, e, f])`.
+#[inline]
+fn split6(v: [f64; 6]) -> ([f64; 3], [f64; 3]) {
+    ([v[0], v[1], v[2]], [v[3], v[4], v[5]])
 }
 
 /// The sensor signals at one delay ([`Sensors::at_delay`]).
@@ -510,6 +511,61 @@ impl Delayed<'_> {
                 *o += wj * f;
             }
         }
+    }
+
+    /// Signals `first..first + N` of the frame layout, in one pass per
+    /// stencil frame ([`Delayed::get_range`]; bit for bit the values of
+    /// [`Delayed::get`] of each).
+    #[inline]
+    pub fn get_array<const N: usize>(&self, first: usize) -> [f64; N] {
+        let mut out = [0.0; N];
+        self.get_range(first, &mut out);
+        out
+    }
+
+    /// Head angles relative to T1 `[about z, about x, about y]` (rad).
+    #[inline]
+    pub fn head_angles(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_angle(0))
+    }
+
+    /// Head angular velocity relative to T1 in the T1 frame `[x, y, z]` (rad/s).
+    #[inline]
+    pub fn head_rates(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_rate(0))
+    }
+
+    /// Head angles relative to T1 and the relative angular velocity
+    /// ([`Delayed::head_angles`], [`Delayed::head_rates`]) in one pass.
+    #[inline]
+    pub fn head_angles_and_rates(&self) -> ([f64; 3], [f64; 3]) {
+        split6(self.get_array(self.sensors.layout.head_angle(0)))
+    }
+
+    /// Head angles in space (ground) `[about z, about x, about y]` (rad).
+    #[inline]
+    pub fn head_angles_ground(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_angle_ground(0))
+    }
+
+    /// Head angular velocity in ground `[x, y, z]` (rad/s).
+    #[inline]
+    pub fn head_rates_ground(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_rate_ground(0))
+    }
+
+    /// Head angles and angular velocity in ground
+    /// ([`Delayed::head_angles_ground`], [`Delayed::head_rates_ground`]) in
+    /// one pass.
+    #[inline]
+    pub fn head_angles_and_rates_ground(&self) -> ([f64; 3], [f64; 3]) {
+        split6(self.get_array(self.sensors.layout.head_angle_ground(0)))
+    }
+
+    /// Head linear acceleration (ground frame, m/s^2).
+    #[inline]
+    pub fn head_acceleration(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_acc(0))
     }
 
     /// Strains of muscles `first..first + strain.len()`, one pass for all
@@ -765,6 +821,27 @@ mod tests {
             d.get_range(2 * layout.nm, &mut g);
             for (j, v) in g.iter().enumerate() {
                 assert_eq!(v.to_bits(), d.get(2 * layout.nm + j).to_bits());
+            }
+            // the head signals, one pass per group
+            let l = layout;
+            let ((a, w), (ag, wg)) = (d.head_angles_and_rates(), d.head_angles_and_rates_ground());
+            let acc = d.head_acceleration();
+            for k in 0..3 {
+                for (v, idx) in [
+                    (a[k], l.head_angle(k)),
+                    (w[k], l.head_rate(k)),
+                    (ag[k], l.head_angle_ground(k)),
+                    (wg[k], l.head_rate_ground(k)),
+                    (acc[k], l.head_acc(k)),
+                    (d.head_angles()[k], l.head_angle(k)),
+                    (d.head_rates()[k], l.head_rate(k)),
+                    (d.head_angles_ground()[k], l.head_angle_ground(k)),
+                    (d.head_rates_ground()[k], l.head_rate_ground(k)),
+                    (s.head_angles(delay)[k], l.head_angle(k)),
+                    (s.head_rates_ground(delay)[k], l.head_rate_ground(k)),
+                ] {
+                    assert_eq!(v.to_bits(), d.get(idx).to_bits(), "{delay}: {idx}");
+                }
             }
         }
     }

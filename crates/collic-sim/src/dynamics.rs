@@ -861,15 +861,27 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
     for (bi, b) in m.bodies.iter().enumerate() {
         let (f, mo) = (d.body_force[bi], d.body_moment[bi]);
         if fixed {
-            if !b.cols.is_empty() {
-                let row = bi * FIXED_NQ;
-                project_fixed::<FIXED_NQ>(
+            // Over the body's columns only (the others are zero), with a
+            // compile-time width for the HYOID's three-column vertebrae.
+            let (lo, hi) = (b.cols.start, b.cols.end);
+            let row = bi * FIXED_NQ;
+            let (ff, mm) = (tuple(&f), tuple(&mo));
+            match hi.saturating_sub(lo) {
+                0 => {}
+                3 => project_fixed::<3>(
+                    &mut d.tau_muscle[lo..],
+                    &d.jo[row + lo..],
+                    &d.jw[row + lo..],
+                    ff,
+                    mm,
+                ),
+                _ => project_fixed::<FIXED_NQ>(
                     &mut d.tau_muscle,
                     &d.jo[row..row + FIXED_NQ],
                     &d.jw[row..row + FIXED_NQ],
-                    tuple(&f),
-                    tuple(&mo),
-                );
+                    ff,
+                    mm,
+                ),
             }
             continue;
         }
@@ -915,8 +927,9 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
 }
 }
 
-/// `tau[c] += jo[c] . f + jw[c] . m` over all `N` columns (the columns
-/// outside a body's range are zero and add zeros).
+/// `tau[c] += jo[c] . f + jw[c] . m` over the first `N` columns of the
+/// slices (a body's range, or all columns: those outside a body's range
+/// are zero and add zeros).
 #[inline(always)]
 fn project_fixed<const N: usize>(
     tau: &mut [f64],
@@ -966,10 +979,17 @@ pub fn mass_and_bias(m: &SimModel, d: &mut Data) {
 crate::dispatch! {
 /// Compute `M` and `h` into `d.mass`, `d.bias` with gravity `g`.
 pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
-    let nq = d.q.len();
-    if nq == FIXED_NQ {
+    if d.q.len() == FIXED_NQ {
         return mass_and_bias_fixed::<FIXED_NQ>(m, d, g);
     }
+    mass_and_bias_general(m, d, g)
+}
+}
+
+/// [`mass_and_bias_with_gravity`] for any coordinate count, runtime sized.
+#[inline(always)]
+fn mass_and_bias_general(m: &SimModel, d: &mut Data, g: &V3) {
+    let nq = d.q.len();
     d.mass.fill(0.0);
     d.bias.fill(0.0);
     for (bi, b) in m.bodies.iter().enumerate() {
@@ -1007,7 +1027,6 @@ pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
         }
     }
 }
-}
 
 /// The coordinate count with compile-time-sized kernels (the HYOID
 /// models' six independent coordinates); other counts take the general
@@ -1015,8 +1034,13 @@ pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
 const FIXED_NQ: usize = 6;
 
 /// [`mass_and_bias_with_gravity`] for `N` coordinates, compile-time sized
-/// (the loops unrolled, no bounds checks): every body over all `N` columns,
-/// the columns outside its range being zero.
+/// (the loops unrolled, no bounds checks). Each body adds its terms over
+/// its own column range only ([`SimBody::cols`]; the Jacobian columns
+/// outside it are zero and would add zeros), with a compile-time width
+/// for the common widths: the HYOID's six lower vertebrae move with three
+/// of the six coordinates, so their `J^T M J` terms are 3x3 (6 entries)
+/// instead of 6x6 (21). Every matrix entry gets the same terms in the same
+/// order as over all `N` columns: the result is bit-identical.
 #[inline(always)]
 fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
     let mut mass = [[0.0; N]; N];
@@ -1027,26 +1051,30 @@ fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
         }
         let r = d.rot[bi];
         let iw = r * b.inertia * r.transpose();
-        let (Ok(jw), Ok(jc)) = (
-            <&[V3; N]>::try_from(&d.jw[bi * N..bi * N + N]),
-            <&[V3; N]>::try_from(&d.jc[bi * N..bi * N + N]),
-        ) else {
-            unreachable!("N columns per body")
-        };
-        let mut tmp = [V3::zeros(); N];
-        for j in 0..N {
-            tmp[j] = iw * jw[j];
-        }
-        for i in 0..N {
-            for j in i..N {
-                mass[i][j] += b.mass * jc[i].dot(&jc[j]) + jw[i].dot(&tmp[j]);
-            }
-        }
         let f = (d.acom0[bi] - g) * b.mass;
         let wb = d.omega[bi];
         let n = iw * d.omegad0[bi] + wb.cross(&(iw * wb));
-        for i in 0..N {
-            bias[i] += jc[i].dot(&f) + jw[i].dot(&n);
+        let row = bi * N;
+        let (lo, hi) = (b.cols.start, b.cols.end.min(N));
+        let (jw, jc) = (&d.jw[row + lo..row + hi], &d.jc[row + lo..row + hi]);
+        let body = BodyTerms {
+            mass: b.mass,
+            iw: &iw,
+            f: &f,
+            n: &n,
+        };
+        match hi - lo {
+            1 => body.add::<1, N>(&mut mass, &mut bias, lo, jw, jc),
+            2 => body.add::<2, N>(&mut mass, &mut bias, lo, jw, jc),
+            3 => body.add::<3, N>(&mut mass, &mut bias, lo, jw, jc),
+            4 => body.add::<4, N>(&mut mass, &mut bias, lo, jw, jc),
+            _ => body.add::<N, N>(
+                &mut mass,
+                &mut bias,
+                0,
+                &d.jw[row..row + N],
+                &d.jc[row..row + N],
+            ),
         }
     }
     let out = &mut d.mass[..N * N];
@@ -1057,6 +1085,52 @@ fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
         }
     }
     d.bias[..N].copy_from_slice(&bias);
+}
+
+/// One body's share of the mass matrix and bias ([`mass_and_bias_fixed`]):
+/// mass, world inertia `I_w`, and the mass-centre force `m (a0_c - g)` and
+/// moment `I_w w0dot + w x I_w w` that the bias projects.
+struct BodyTerms<'a> {
+    mass: f64,
+    iw: &'a M3,
+    f: &'a V3,
+    n: &'a V3,
+}
+
+impl BodyTerms<'_> {
+    /// Add `m J_c^T J_c + J_w^T I_w J_w` into `mass[lo..lo + W][lo..lo + W]`
+    /// (upper triangle) and `J_c^T f + J_w^T n` into `bias[lo..lo + W]`,
+    /// with `jw`, `jc` the body's `W` columns from `lo` (`lo + W <= N`;
+    /// other widths add nothing).
+    #[inline(always)]
+    fn add<const W: usize, const N: usize>(
+        &self,
+        mass: &mut [[f64; N]; N],
+        bias: &mut [f64; N],
+        lo: usize,
+        jw: &[V3],
+        jc: &[V3],
+    ) {
+        let (Ok(jw), Ok(jc)) = (<&[V3; W]>::try_from(jw), <&[V3; W]>::try_from(jc)) else {
+            return;
+        };
+        let (Some(rows), Some(bias)) = (mass.get_mut(lo..lo + W), bias.get_mut(lo..lo + W)) else {
+            return;
+        };
+        let mut tmp = [V3::zeros(); W];
+        for j in 0..W {
+            tmp[j] = self.iw * jw[j];
+        }
+        for (i, row) in rows.iter_mut().enumerate() {
+            let row = &mut row[lo..lo + W];
+            for j in i..W {
+                row[j] += self.mass * jc[i].dot(&jc[j]) + jw[i].dot(&tmp[j]);
+            }
+        }
+        for i in 0..W {
+            bias[i] += jc[i].dot(self.f) + jw[i].dot(self.n);
+        }
+    }
 }
 
 /// In-place Cholesky factorisation `a = L L^T` into `l` (row-major, lower).
@@ -1192,4 +1266,47 @@ pub fn head_rel_t1(m: &SimModel, d: &Data) -> V3 {
 /// Quaternion of the head in ground.
 pub fn head_quaternion(m: &SimModel, d: &Data) -> [f64; 4] {
     quaternion(&d.rot[m.head])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The compile-time-sized mass matrix and bias (each body over its
+    /// own columns, at its compile-time width) are the runtime-sized
+    /// loops', bit for bit, at a general state.
+    #[test]
+    fn fixed_mass_matrix_and_bias_match_the_general_loops_bit_for_bit() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/hyoid-1.2.json");
+        let model = collic_model::Model::load(path.as_ref()).expect("models/hyoid-1.2.json");
+        let m = SimModel::new(&model).expect("compile");
+        assert_eq!(m.nq(), FIXED_NQ);
+        // the narrow path is taken: some bodies move with 3 of the 6 coordinates
+        assert!(m.bodies.iter().any(|b| b.cols.len() == 3));
+        let mut d = Data::new(&m);
+        for (i, q) in d.q.iter_mut().enumerate() {
+            *q = 0.1 * (i as f64 + 1.0).sin();
+        }
+        for (i, v) in d.qd.iter_mut().enumerate() {
+            *v = 0.7 * (2.0 * i as f64 + 0.3).cos();
+        }
+        for (i, v) in d.pd.iter_mut().enumerate() {
+            *v = 0.05 * (i as f64 + 0.5).sin();
+        }
+        for (i, v) in d.pdd.iter_mut().enumerate() {
+            *v = 2.0 * (i as f64 + 0.2).cos();
+        }
+        fwd_position(&m, &mut d);
+        fwd_velocity(&m, &mut d);
+        let g = V3::new(0.0, -9.80665, 0.0);
+        mass_and_bias_fixed::<FIXED_NQ>(&m, &mut d, &g);
+        let (mass, bias) = (d.mass.clone(), d.bias.clone());
+        assert!(mass.iter().all(|x| x.is_finite()) && mass[0] > 0.0);
+        d.mass.fill(f64::NAN);
+        d.bias.fill(f64::NAN);
+        mass_and_bias_general(&m, &mut d, &g);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&mass), bits(&d.mass), "{mass:?}\n{:?}", d.mass);
+        assert_eq!(bits(&bias), bits(&d.bias), "{bias:?}\n{:?}", d.bias);
+    }
 }
