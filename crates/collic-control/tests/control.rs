@@ -1423,7 +1423,6 @@ fn head_angle_controllers_read_like_per_signal_reads() {
     let f = fixture();
     let sc = Scenario::builtin("dil-braking", &BTreeMap::new()).unwrap();
     let mut o = sc.sim_options();
-    o.duration = 1.0;
     o.dt = 2e-3;
     o.output_interval = 2e-3;
     o.channels = ChannelSet::minimal();
@@ -1447,7 +1446,7 @@ fn head_angle_controllers_read_like_per_signal_reads() {
         assert!(c.checked > 1000 && c.nonzero > 100, "pid-ccr tau {tau}");
         let p = params(&[
             ("tau", tau),
-            ("vcr_threshold", 0.002),
+            ("vcr_threshold", 1e-4),
             ("k_i_vcr", 1.0),
             ("k_i_ccr", 10.0),
         ]);
