@@ -704,15 +704,49 @@ fn body_jacobian_fixed<const N: usize>(
             }
         }
     }
+    // Over the body's columns only, at a compile-time width for the
+    // HYOID's three-column vertebrae (outside, all three terms are zero).
     let mut jc = [V3::zeros(); N];
-    for k in 0..N {
-        let o = (jo[k] + pw[k].cross(r1)) + jw[k].cross(r2);
-        jo[k] = o;
-        jc[k] = o + jw[k].cross(rc);
+    let (lo, hi) = (b.cols.start, b.cols.end);
+    match hi.saturating_sub(lo) {
+        3 if hi <= N => origin_columns::<3>(
+            &mut jo[lo..hi],
+            &mut jc[lo..hi],
+            &pw[lo..hi],
+            &jw[lo..hi],
+            (r1, r2, rc),
+        ),
+        _ => origin_columns::<N>(&mut jo, &mut jc, &pw, &jw, (r1, r2, rc)),
     }
     d.jw[row..row + N].copy_from_slice(&jw);
     d.jo[row..row + N].copy_from_slice(&jo);
     d.jc[row..row + N].copy_from_slice(&jc);
+}
+
+/// The origin and mass-centre Jacobian columns of [`body_jacobian_fixed`]
+/// over `W` columns: `jo = (jo + pw x r1) + jw x r2`, `jc = jo + jw x rc`
+/// (`jo` holding the joint centre's translation columns on entry).
+#[inline(always)]
+fn origin_columns<const W: usize>(
+    jo: &mut [V3],
+    jc: &mut [V3],
+    pw: &[V3],
+    jw: &[V3],
+    (r1, r2, rc): (&V3, &V3, &V3),
+) {
+    let (Ok(jo), Ok(jc), Ok(pw), Ok(jw)) = (
+        <&mut [V3; W]>::try_from(jo),
+        <&mut [V3; W]>::try_from(jc),
+        <&[V3; W]>::try_from(pw),
+        <&[V3; W]>::try_from(jw),
+    ) else {
+        return;
+    };
+    for k in 0..W {
+        let o = (jo[k] + pw[k].cross(r1)) + jw[k].cross(r2);
+        jo[k] = o;
+        jc[k] = o + jw[k].cross(rc);
+    }
 }
 
 /// Joint axis rates and prescribed-only accelerations, one pass over the
