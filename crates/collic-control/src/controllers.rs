@@ -30,8 +30,9 @@ fn zxy(w: [f64; 3]) -> [f64; 3] {
     [w[2], w[0], w[1]]
 }
 
-/// Most muscles read per delayed pass of [`Reflex`] and [`Pd`] (their stack buffers).
-const DELAY_RUN: usize = 16;
+/// Most muscles read per delayed pass of [`Reflex`] and [`Pd`] (their stack
+/// buffers; the HYOID's 72 muscles at one delay are one pass).
+const DELAY_RUN: usize = 128;
 
 /// `(first, end)` of the runs of equal delays in `tau[..n]`, each at most
 /// [`DELAY_RUN`] long (one stencil look-up per run).
@@ -116,10 +117,15 @@ impl Controller for Pd {
             let k = end - i;
             s.at_delay(self.tau[i])
                 .muscle_strains_and_rates(i, &mut strain[..k], &mut rate[..k]);
+            let (si, kp, kd) = (
+                &self.stim_init[i..end],
+                &self.k_p[i..end],
+                &self.k_d[i..end],
+            );
+            let (u, strain, rate) = (&mut u[i..end], &strain[..k], &rate[..k]);
             for j in 0..k {
-                let m = i + j;
-                let v = self.stim_init[m] + self.k_p[m] * strain[j] + self.k_d[m] * rate[j];
-                u[m] = v.clamp(0.0, 1.0);
+                let v = si[j] + kp[j] * strain[j] + kd[j] * rate[j];
+                u[j] = v.clamp(0.0, 1.0);
             }
         }
     }

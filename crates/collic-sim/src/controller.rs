@@ -465,6 +465,65 @@ impl<'a> Sensors<'a> {
     }
 }
 
+/// `cw cur[i] + w_0 f_0[i] + ... + w_3 f_3[i]` with `w` and `cw` the
+/// stencil's weights, evaluated in the order of [`History::value`]
+/// (starting from `0.0` without a current frame: `cur` empty), so the
+/// values are bit for bit those of one signal at a time.
+#[inline(always)]
+fn stencil_value(st: &Stencil, cur: &[f64], f: &[&[f64]; 4], i: usize) -> f64 {
+    let mut v = match cur.get(i) {
+        Some(c) => st.current * c,
+        None => 0.0,
+    };
+    for j in 0..4 {
+        v += st.weights[j] * f[j][i];
+    }
+    v
+}
+
+/// `out[i]` = the stencil's value of each signal ([`stencil_value`]; the
+/// rows `f` as long as `out`, `cur` as long or empty), one pass.
+#[inline(always)]
+fn fill_values(st: &Stencil, cur: &[f64], f: [&[f64]; 4], out: &mut [f64]) {
+    let n = out.len();
+    let f = [&f[0][..n], &f[1][..n], &f[2][..n], &f[3][..n]];
+    if cur.is_empty() {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = stencil_value(st, &[], &f, i);
+        }
+    } else {
+        let cur = &cur[..n];
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = stencil_value(st, cur, &f, i);
+        }
+    }
+}
+
+crate::dispatch! {
+/// [`fill_values`], compiled twice.
+fn stencil_values(st: &Stencil, cur: &[f64], f: [&[f64]; 4], out: &mut [f64]) {
+    fill_values(st, cur, f, out)
+}
+}
+
+crate::dispatch! {
+/// `out[i] = (v_i - l0[i]) / l0[i]` (`strain`) or `v_i / l0[i]`, `v_i` the
+/// stencil's value ([`fill_values`]), compiled twice.
+fn stencil_ratios(st: &Stencil, cur: &[f64], f: [&[f64]; 4], l0: &[f64], strain: bool, out: &mut [f64]) {
+    fill_values(st, cur, f, out);
+    let l0 = &l0[..out.len()];
+    if strain {
+        for (o, l) in out.iter_mut().zip(l0) {
+            *o = (*o - l) / l;
+        }
+    } else {
+        for (o, l) in out.iter_mut().zip(l0) {
+            *o /= l;
+        }
+    }
+}
+}
+
 /// `[a, b, c, d, e, f]` as `([a, b, c], [d, e, f])`.
 #[inline]
 fn split6(v: [f64; 6]) -> ([f64; 3], [f64; 3]) {
@@ -491,26 +550,52 @@ impl Delayed<'_> {
     /// [`Delayed::get`] of each).
     #[inline]
     pub fn get_range(&self, first: usize, out: &mut [f64]) {
+        let (st, cur, rows) = self.rows(first, out.len());
+        stencil_values(st, cur, rows, out);
+    }
+
+    /// The stencil, the current frame's signals `first..first + n` and the
+    /// four stencil frames' rows of them.
+    #[inline]
+    fn rows(&self, first: usize, n: usize) -> (&Stencil, &[f64], [&[f64]; 4]) {
         let s = self.sensors;
-        let st = &self.stencil;
-        let n = out.len();
-        if st.current != 0.0 {
-            let cur = &s.current[first..first + n];
-            for (o, c) in out.iter_mut().zip(cur) {
-                *o = st.current * c;
-            }
-        } else {
-            out.fill(0.0);
-        }
         let w = s.history.width;
-        for j in 0..4 {
-            let start = st.slots[j] * w + first;
-            let row = &s.history.frames[start..start + n];
-            let wj = st.weights[j];
-            for (o, f) in out.iter_mut().zip(row) {
-                *o += wj * f;
-            }
-        }
+        let row = |j: usize| {
+            let start = self.stencil.slots[j] * w + first;
+            &s.history.frames[start..start + n]
+        };
+        let cur: &[f64] = if self.stencil.current != 0.0 {
+            &s.current[first..first + n]
+        } else {
+            &[]
+        };
+        (&self.stencil, cur, [row(0), row(1), row(2), row(3)])
+    }
+
+    /// Strains of muscles `first..first + strain.len()`, one pass for all
+    /// of them: the values of [`Delayed::muscle_strain`], bit for bit.
+    #[inline]
+    pub fn muscle_strains(&self, first: usize, strain: &mut [f64]) {
+        let s = self.sensors;
+        let n = strain.len();
+        let (st, cur, rows) = self.rows(s.layout.length(first), n);
+        let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
+        stencil_ratios(st, cur, rows, l0, true, strain);
+    }
+
+    /// Strains and strain rates of muscles `first..first + strain.len()`
+    /// (`rate` as long), one pass for all of them: the values of
+    /// [`Delayed::muscle_strain`] and [`Delayed::muscle_strain_rate`], bit
+    /// for bit.
+    #[inline]
+    pub fn muscle_strains_and_rates(&self, first: usize, strain: &mut [f64], rate: &mut [f64]) {
+        let s = self.sensors;
+        let n = strain.len();
+        let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
+        let (st, cur, rows) = self.rows(s.layout.length(first), n);
+        stencil_ratios(st, cur, rows, l0, true, strain);
+        let (st, cur, rows) = self.rows(s.layout.velocity(first), n);
+        stencil_ratios(st, cur, rows, l0, false, &mut rate[..n]);
     }
 
     /// Signals `first..first + N` of the frame layout, in one pass per
@@ -566,37 +651,6 @@ impl Delayed<'_> {
     #[inline]
     pub fn head_acceleration(&self) -> [f64; 3] {
         self.get_array(self.sensors.layout.head_acc(0))
-    }
-
-    /// Strains of muscles `first..first + strain.len()`, one pass for all
-    /// of them: the values of [`Delayed::muscle_strain`], bit for bit.
-    #[inline]
-    pub fn muscle_strains(&self, first: usize, strain: &mut [f64]) {
-        let s = self.sensors;
-        let n = strain.len();
-        self.get_range(s.layout.length(first), strain);
-        let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
-        for i in 0..n {
-            strain[i] = (strain[i] - l0[i]) / l0[i];
-        }
-    }
-
-    /// Strains and strain rates of muscles `first..first + strain.len()`
-    /// (`rate` as long), one pass for all of them: the values of
-    /// [`Delayed::muscle_strain`] and [`Delayed::muscle_strain_rate`], bit
-    /// for bit.
-    #[inline]
-    pub fn muscle_strains_and_rates(&self, first: usize, strain: &mut [f64], rate: &mut [f64]) {
-        let s = self.sensors;
-        let n = strain.len();
-        let rate = &mut rate[..n];
-        self.get_range(s.layout.length(first), strain);
-        self.get_range(s.layout.velocity(first), rate);
-        let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
-        for i in 0..n {
-            strain[i] = (strain[i] - l0[i]) / l0[i];
-            rate[i] /= l0[i];
-        }
     }
 
     /// Strain of muscle `i`.
