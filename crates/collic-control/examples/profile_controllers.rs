@@ -12,7 +12,8 @@
 //! callgrind_annotate --inclusive=yes cg-ctrl.out | grep -E 'excite|state_rates|sensor_frame|History::push'
 //! ```
 //!
-//! Arguments: `[dt = 0.005]`. Prints the evaluations and the wall time of
+//! Arguments: `[dt = 0.005] [name]` (`name`: that controller only, after
+//! the constant run). Prints the evaluations and the wall time of
 //! each run. Run from the repository root (reads `models/hyoid-1.2.json`).
 
 use collic_control::{ControllerKind, Scenario};
@@ -22,10 +23,9 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let dt: f64 = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(5e-3);
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let dt: f64 = args.first().and_then(|s| s.parse().ok()).unwrap_or(5e-3);
+    let only = args.get(1);
     let model = collic_model::Model::load("models/hyoid-1.2.json".as_ref())?;
     let sm = SimModel::new(&model)?;
     let scenario = Scenario::builtin("dil-braking", &BTreeMap::new())?;
@@ -60,6 +60,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
     )?;
     for kind in ControllerKind::ALL {
+        if only.is_some_and(|n| *n != kind.to_string()) {
+            continue;
+        }
         let mut c = collic_control::build(kind, &BTreeMap::new(), &sm, &stim_init)?;
         time(&kind.to_string(), c.as_mut())?;
     }

@@ -42,11 +42,9 @@ fn delay_runs(tau: &[f64], n: usize) -> impl Iterator<Item = (usize, usize)> + '
         if i >= n {
             return None;
         }
-        let first = i;
-        i += 1;
-        while i < n && i - first < DELAY_RUN && tau[i] == tau[first] {
-            i += 1;
-        }
+        let (first, t0) = (i, tau[i]);
+        let rest = &tau[first + 1..n.min(first + DELAY_RUN)];
+        i += 1 + rest.iter().take_while(|&&x| x == t0).count();
         Some((first, i))
     })
 }

@@ -182,9 +182,15 @@ impl History {
     }
 
     fn slot(&self, k: usize) -> usize {
-        // k-th oldest frame
+        // k-th oldest frame: `(head + cap - len + k) % cap` without the
+        // division (head < cap and k < len <= cap: the sum is below 2 cap)
         let cap = self.times.len();
-        (self.head + cap - self.len + k) % cap
+        let x = self.head + cap - self.len + k;
+        if x >= cap {
+            x - cap
+        } else {
+            x
+        }
     }
 
     fn time(&self, k: usize) -> f64 {
