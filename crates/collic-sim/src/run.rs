@@ -353,8 +353,8 @@ impl<'m> Simulator<'m> {
             d.pdd[i] = a;
         }
         if self.opts.activation.enabled {
-            for i in 0..nm {
-                d.act[i] = x[2 * nq + i].clamp(0.0, 1.0);
+            for (a, x) in d.act[..nm].iter_mut().zip(&x[2 * nq..2 * nq + nm]) {
+                *a = x.clamp(0.0, 1.0);
             }
         } else {
             d.act.copy_from_slice(&self.u);
@@ -451,14 +451,14 @@ impl<'m> Simulator<'m> {
                 ctrl.state_rates(t, &sensors, &mut self.dz);
             }
         }
-        for (i, v) in self.u.iter_mut().enumerate() {
-            if v.is_nan() {
-                return Err(SimError::Diverged {
-                    t,
-                    reason: format!("controller returned NaN excitation for muscle {i}"),
-                    state: String::new(),
-                });
-            }
+        if let Some(i) = self.u.iter().position(|v| v.is_nan()) {
+            return Err(SimError::Diverged {
+                t,
+                reason: format!("controller returned NaN excitation for muscle {i}"),
+                state: String::new(),
+            });
+        }
+        for v in self.u.iter_mut() {
             *v = v.clamp(0.0, 1.0);
         }
         if !self.opts.activation.enabled && self.data.act != self.u {
@@ -491,12 +491,14 @@ impl<'m> Simulator<'m> {
         k[..nq].copy_from_slice(&x[nq..2 * nq]);
         k[nq..2 * nq].copy_from_slice(&self.data.qdd);
         let ad = &self.opts.activation;
-        for i in 0..nm {
-            k[2 * nq + i] = if ad.enabled {
-                activation_rate(self.u[i], x[2 * nq + i], ad.tau_act, ad.tau_deact)
-            } else {
-                0.0
-            };
+        let rates = &mut k[2 * nq..2 * nq + nm];
+        if ad.enabled {
+            let (u, a) = (&self.u[..nm], &x[2 * nq..2 * nq + nm]);
+            for i in 0..nm {
+                rates[i] = activation_rate(u[i], a[i], ad.tau_act, ad.tau_deact);
+            }
+        } else {
+            rates.fill(0.0);
         }
         k[2 * nq + nm] = self.data.power_nc;
         k[zo..].copy_from_slice(&self.dz);
@@ -808,22 +810,23 @@ impl<'m> Simulator<'m> {
 
     fn rk4_step(&mut self, t: f64, h: f64, ctrl: &mut dyn Controller) -> Result<(), SimError> {
         let n = self.nx;
+        // xt = x + c k[j] (slices: no bounds checks in the loop)
+        let trial = |xt: &mut [f64], x: &[f64], k: &[f64], c: f64| {
+            for ((xt, x), k) in xt[..n].iter_mut().zip(&x[..n]).zip(&k[..n]) {
+                *xt = x + c * k;
+            }
+        };
         // k[0] holds f(t, x).
-        for i in 0..n {
-            self.xt[i] = self.x[i] + 0.5 * h * self.k[0][i];
-        }
+        trial(&mut self.xt, &self.x, &self.k[0], 0.5 * h);
         self.stage(t + 0.5 * h, Src::Trial, false, Some(1), false, ctrl)?;
-        for i in 0..n {
-            self.xt[i] = self.x[i] + 0.5 * h * self.k[1][i];
-        }
+        trial(&mut self.xt, &self.x, &self.k[1], 0.5 * h);
         self.stage(t + 0.5 * h, Src::Trial, false, Some(2), false, ctrl)?;
-        for i in 0..n {
-            self.xt[i] = self.x[i] + h * self.k[2][i];
-        }
+        trial(&mut self.xt, &self.x, &self.k[2], h);
         self.stage(t + h, Src::Trial, true, Some(3), false, ctrl)?;
-        for i in 0..n {
-            self.x[i] +=
-                h / 6.0 * (self.k[0][i] + 2.0 * self.k[1][i] + 2.0 * self.k[2][i] + self.k[3][i]);
+        let c = h / 6.0;
+        let (k0, k1, k2, k3) = (&self.k[0][..n], &self.k[1][..n], &self.k[2][..n], &self.k[3][..n]);
+        for (i, x) in self.x[..n].iter_mut().enumerate() {
+            *x += c * (k0[i] + 2.0 * k1[i] + 2.0 * k2[i] + k3[i]);
         }
         Ok(())
     }
