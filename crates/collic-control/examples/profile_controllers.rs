@@ -13,8 +13,9 @@
 //! ```
 //!
 //! Arguments: `[dt = 0.005] [name]` (`name`: that controller only, after
-//! the constant run). Prints the evaluations and the wall time of
-//! each run. Run from the repository root (reads `models/hyoid-1.2.json`).
+//! the constant run). Prints the evaluations, the wall time and a
+//! checksum of the output values' bits of each run (equal checksums
+//! between two builds: bit-identical results). Run from the repository root (reads `models/hyoid-1.2.json`).
 
 use collic_control::{ControllerKind, Scenario};
 use collic_sim::statics::{settle, SettleOptions};
@@ -45,9 +46,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     sim.set_motion(&scenario.motion)?;
     let mut time = |name: &str, c: &mut dyn Controller| -> Result<(), Box<dyn std::error::Error>> {
         let t0 = Instant::now();
-        sim.run(c)?;
+        let r = sim.run(c)?;
+        // equal checksums between two builds: bit-identical results
+        let sum = r
+            .values
+            .iter()
+            .fold(0u64, |h, v| h.rotate_left(5) ^ v.to_bits());
         println!(
-            "{name:>10}: {:8.3} ms, {} evaluations",
+            "{name:>10}: {:8.3} ms, {} evaluations, checksum {sum:016x}",
             t0.elapsed().as_secs_f64() * 1e3,
             sim.stats.evaluations
         );

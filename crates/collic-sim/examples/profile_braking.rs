@@ -12,7 +12,8 @@
 //! ```
 //!
 //! Arguments: `[N = 20] [dt = 0.005] [--info]`. Prints the best wall time of
-//! the N runs and the evaluations per run; `--info` prints the model's sizes.
+//! the N runs, the evaluations per run and a checksum of the output values'
+//! bits (equal checksums: bit-identical results); `--info` prints the model's sizes.
 //! Run from the repository root (reads `models/hyoid-1.2.json`).
 
 use collic_sim::statics::{settle, SettleOptions};
@@ -101,8 +102,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         best = best.min(t0.elapsed().as_secs_f64());
     }
     let q = sim.response().channel("q_pitch2_rad").unwrap_or_default();
+    // A checksum of every output value's bits: equal between two builds
+    // means bit-identical results.
+    let sum = sim
+        .response()
+        .values
+        .iter()
+        .fold(0u64, |h, v| h.rotate_left(5) ^ v.to_bits());
     println!(
-        "dt {dt} s: best of {n}: {:.3} ms, {} evaluations ({:.3} us each), final pitch2 {:.9}",
+        "dt {dt} s: best of {n}: {:.3} ms, {} evaluations ({:.3} us each), final pitch2 {:.9}, checksum {sum:016x}",
         best * 1e3,
         sim.stats.evaluations,
         best * 1e6 / sim.stats.evaluations as f64,
