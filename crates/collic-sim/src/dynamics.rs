@@ -346,46 +346,26 @@ fn rows<'a>(v: &'a [Vec<f64>; 3], r: &std::ops::Range<usize>) -> [&'a [f64]; 3] 
     [&v[0][r.clone()], &v[1][r.clone()], &v[2][r.clone()]]
 }
 
-/// Mutable [`rows`].
-#[inline(always)]
-fn rows_mut<'a>(v: &'a mut [Vec<f64>; 3], r: &std::ops::Range<usize>) -> [&'a mut [f64]; 3] {
-    let [x, y, z] = v;
-    [&mut x[r.clone()], &mut y[r.clone()], &mut z[r.clone()]]
-}
-
-/// One group of path segments, position stage (the slices are separate
-/// arguments, so the compiler knows they do not overlap and vectorises;
-/// blocks of [`LANES`], the group's length being a multiple of it).
+/// Blocks `blocks` of path segments (one body-pair group), position stage:
+/// lengths, unit vectors, the points' offsets from their body origins,
+/// each block's lanes computed as vectors. The arrays are the whole plan's
+/// in blocks of [`LANES`] (chunked once per evaluation, not per group).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn segment_geometry(
     rm: (&[f64; 9], &[f64; 9]),
     o: ((f64, f64, f64), (f64, f64, f64)),
-    [ax, ay, az]: [&[f64]; 3],
-    [bx, by, bz]: [&[f64]; 3],
-    len: &mut [f64],
-    [dx, dy, dz]: [&mut [f64]; 3],
-    [rax, ray, raz]: [&mut [f64]; 3],
-    [rbx, rby, rbz]: [&mut [f64]; 3],
+    blocks: std::ops::Range<usize>,
+    [ax, ay, az]: [&[[f64; LANES]]; 3],
+    [bx, by, bz]: [&[[f64; LANES]]; 3],
+    len: &mut [[f64; LANES]],
+    [dx, dy, dz]: [&mut [[f64; LANES]]; 3],
+    [rax, ray, raz]: [&mut [[f64; LANES]]; 3],
+    [rbx, rby, rbz]: [&mut [[f64; LANES]]; 3],
 ) {
     let (ra_m, rb_m) = rm;
     let (oa, ob) = o;
-    let nb = len.len() / LANES;
-    let (ax, ay, az) = (blocks(ax, nb), blocks(ay, nb), blocks(az, nb));
-    let (bx, by, bz) = (blocks(bx, nb), blocks(by, nb), blocks(bz, nb));
-    let len = blocks_mut(len, nb);
-    let (dx, dy, dz) = (blocks_mut(dx, nb), blocks_mut(dy, nb), blocks_mut(dz, nb));
-    let (rax, ray, raz) = (
-        blocks_mut(rax, nb),
-        blocks_mut(ray, nb),
-        blocks_mut(raz, nb),
-    );
-    let (rbx, rby, rbz) = (
-        blocks_mut(rbx, nb),
-        blocks_mut(rby, nb),
-        blocks_mut(rbz, nb),
-    );
-    for k in 0..nb {
+    for k in blocks {
         let (ax, ay, az, bx, by, bz) = (ax[k], ay[k], az[k], bx[k], by[k], bz[k]);
         let mut o = [[0.0; LANES]; 10];
         for l in 0..LANES {
@@ -429,22 +409,48 @@ fn blocks_mut(x: &mut [f64], nb: usize) -> &mut [[f64; LANES]] {
     &mut x.as_chunks_mut::<LANES>().0[..nb]
 }
 
+/// [`blocks`] of x, y, z rows.
+#[inline(always)]
+fn blocks3(v: &[Vec<f64>; 3], nb: usize) -> [&[[f64; LANES]]; 3] {
+    [blocks(&v[0], nb), blocks(&v[1], nb), blocks(&v[2], nb)]
+}
+
+/// [`blocks_mut`] of x, y, z rows.
+#[inline(always)]
+fn blocks3_mut(v: &mut [Vec<f64>; 3], nb: usize) -> [&mut [[f64; LANES]]; 3] {
+    let [x, y, z] = v;
+    [blocks_mut(x, nb), blocks_mut(y, nb), blocks_mut(z, nb)]
+}
+
+/// The blocks of a group's lane range (a multiple of [`LANES`]).
+#[inline(always)]
+fn block_range(r: &std::ops::Range<usize>) -> std::ops::Range<usize> {
+    r.start / LANES..r.end / LANES
+}
+
 /// Path segments, position stage: per body-pair group (both bodies' poses
 /// read once), lengths, unit vectors and the points' offsets from their
 /// body origins; then the musculotendon lengths.
 #[inline(always)]
 fn segments_position(m: &SimModel, d: &mut Data) {
     let pl = &m.paths;
+    let nb = pl.width() / LANES;
+    let (la, lb) = (blocks3(&pl.local_a, nb), blocks3(&pl.local_b, nb));
+    let len = blocks_mut(&mut d.seg_len, nb);
+    let [dx, dy, dz] = blocks3_mut(&mut d.seg_dir, nb);
+    let [rax, ray, raz] = blocks3_mut(&mut d.seg_ra, nb);
+    let [rbx, rby, rbz] = blocks3_mut(&mut d.seg_rb, nb);
     for (ba, bb, r) in &pl.groups {
         segment_geometry(
             (&entries(&d.rot[*ba]), &entries(&d.rot[*bb])),
             (tuple(&d.origin[*ba]), tuple(&d.origin[*bb])),
-            rows(&pl.local_a, r),
-            rows(&pl.local_b, r),
-            &mut d.seg_len[r.clone()],
-            rows_mut(&mut d.seg_dir, r),
-            rows_mut(&mut d.seg_ra, r),
-            rows_mut(&mut d.seg_rb, r),
+            block_range(r),
+            la,
+            lb,
+            len,
+            [&mut *dx, &mut *dy, &mut *dz],
+            [&mut *rax, &mut *ray, &mut *raz],
+            [&mut *rbx, &mut *rby, &mut *rbz],
         );
     }
     d.mt_length.copy_from_slice(&pl.fixed_length);
@@ -505,29 +511,21 @@ fn segments_velocity(m: &SimModel, d: &mut Data) {
     }
 }
 
-/// One body-pair group: the sums over its lanes of the tension's force
-/// `t u` and its moments `r_a x f`, `r_b x f` (lane by lane, in order;
-/// the group's length is a multiple of [`LANES`]).
+/// One body-pair group (its `blocks`): the sums over its lanes of the
+/// tension's force `t u` and its moments `r_a x f`, `r_b x f` (lane by
+/// lane, in order; the arrays the whole plan's in blocks of [`LANES`]).
 #[inline(always)]
 fn group_wrench(
-    t: &[f64],
-    [dx, dy, dz]: [&[f64]; 3],
-    [rax, ray, raz]: [&[f64]; 3],
-    [rbx, rby, rbz]: [&[f64]; 3],
+    blocks: std::ops::Range<usize>,
+    t: &[[f64; LANES]],
+    [dx, dy, dz]: [&[[f64; LANES]]; 3],
+    [rax, ray, raz]: [&[[f64; LANES]]; 3],
+    [rbx, rby, rbz]: [&[[f64; LANES]]; 3],
 ) -> [f64; 9] {
     // Per block of LANES: the nine channels of every lane as vectors
     // (independent lanes), then added to the sums lane by lane, in order.
-    let nb = t.len() / LANES;
-    let (t, dx, dy, dz) = (
-        blocks(t, nb),
-        blocks(dx, nb),
-        blocks(dy, nb),
-        blocks(dz, nb),
-    );
-    let (rax, ray, raz) = (blocks(rax, nb), blocks(ray, nb), blocks(raz, nb));
-    let (rbx, rby, rbz) = (blocks(rbx, nb), blocks(rby, nb), blocks(rbz, nb));
     let mut s = [-0.0; 9];
-    for k in 0..nb {
+    for k in blocks {
         let mut o = [[0.0; LANES]; 9];
         for l in 0..LANES {
             let f = (t[k][l] * dx[k][l], t[k][l] * dy[k][l], t[k][l] * dz[k][l]);
@@ -556,13 +554,15 @@ fn segments_force(m: &SimModel, d: &mut Data) {
     for &(lane, mi) in &pl.lanes {
         d.seg_tension[lane] = d.force[mi];
     }
+    let nb = pl.width() / LANES;
+    let t = blocks(&d.seg_tension, nb);
+    let (u, ra, rb) = (
+        blocks3(&d.seg_dir, nb),
+        blocks3(&d.seg_ra, nb),
+        blocks3(&d.seg_rb, nb),
+    );
     for (ba, bb, r) in &pl.groups {
-        let s = group_wrench(
-            &d.seg_tension[r.clone()],
-            rows(&d.seg_dir, r),
-            rows(&d.seg_ra, r),
-            rows(&d.seg_rb, r),
-        );
+        let s = group_wrench(block_range(r), t, u, ra, rb);
         let f = V3::new(s[0], s[1], s[2]);
         d.body_force[*ba] += f;
         d.body_moment[*ba] += V3::new(s[3], s[4], s[5]);
