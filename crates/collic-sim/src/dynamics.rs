@@ -340,12 +340,6 @@ fn tuple(v: &V3) -> (f64, f64, f64) {
     (v.x, v.y, v.z)
 }
 
-/// `[x[r], y[r], z[r]]` of a row triple.
-#[inline(always)]
-fn rows<'a>(v: &'a [Vec<f64>; 3], r: &std::ops::Range<usize>) -> [&'a [f64]; 3] {
-    [&v[0][r.clone()], &v[1][r.clone()], &v[2][r.clone()]]
-}
-
 /// Blocks `blocks` of path segments (one body-pair group), position stage:
 /// lengths, unit vectors, the points' offsets from their body origins,
 /// each block's lanes computed as vectors. The arrays are the whole plan's
@@ -459,34 +453,31 @@ fn segments_position(m: &SimModel, d: &mut Data) {
     }
 }
 
-/// One group of path segments, velocity stage: `u . (v_b - v_a)`.
+/// One group of path segments (its `blocks`), velocity stage:
+/// `u . (v_b - v_a)`, each block's lanes as vectors (the arrays the whole
+/// plan's in blocks of [`LANES`]).
 #[inline(always)]
 fn segment_rates(
     a: ((f64, f64, f64), (f64, f64, f64)),
     b: ((f64, f64, f64), (f64, f64, f64)),
-    [dx, dy, dz]: [&[f64]; 3],
-    [rax, ray, raz]: [&[f64]; 3],
-    [rbx, rby, rbz]: [&[f64]; 3],
-    rate: &mut [f64],
+    blocks: std::ops::Range<usize>,
+    [dx, dy, dz]: [&[[f64; LANES]]; 3],
+    [rax, ray, raz]: [&[[f64; LANES]]; 3],
+    [rbx, rby, rbz]: [&[[f64; LANES]]; 3],
+    rate: &mut [[f64; LANES]],
 ) {
     let ((va, wa), (vb, wb)) = (a, b);
-    let n = rate.len();
-    let (dx, dy, dz) = (&dx[..n], &dy[..n], &dz[..n]);
-    let (rax, ray, raz, rbx, rby, rbz) = (
-        &rax[..n],
-        &ray[..n],
-        &raz[..n],
-        &rbx[..n],
-        &rby[..n],
-        &rbz[..n],
-    );
-    for i in 0..n {
-        let ca = cross(wa, (rax[i], ray[i], raz[i]));
-        let cb = cross(wb, (rbx[i], rby[i], rbz[i]));
-        let ux = (vb.0 + cb.0) - (va.0 + ca.0);
-        let uy = (vb.1 + cb.1) - (va.1 + ca.1);
-        let uz = (vb.2 + cb.2) - (va.2 + ca.2);
-        rate[i] = dx[i] * ux + dy[i] * uy + dz[i] * uz;
+    for k in blocks {
+        let mut o = [0.0; LANES];
+        for l in 0..LANES {
+            let ca = cross(wa, (rax[k][l], ray[k][l], raz[k][l]));
+            let cb = cross(wb, (rbx[k][l], rby[k][l], rbz[k][l]));
+            let ux = (vb.0 + cb.0) - (va.0 + ca.0);
+            let uy = (vb.1 + cb.1) - (va.1 + ca.1);
+            let uz = (vb.2 + cb.2) - (va.2 + ca.2);
+            o[l] = dx[k][l] * ux + dy[k][l] * uy + dz[k][l] * uz;
+        }
+        rate[k] = o;
     }
 }
 
@@ -495,14 +486,22 @@ fn segment_rates(
 #[inline(always)]
 fn segments_velocity(m: &SimModel, d: &mut Data) {
     let pl = &m.paths;
+    let nb = pl.width() / LANES;
+    let (u, ra, rb) = (
+        blocks3(&d.seg_dir, nb),
+        blocks3(&d.seg_ra, nb),
+        blocks3(&d.seg_rb, nb),
+    );
+    let rate = blocks_mut(&mut d.seg_rate, nb);
     for (ba, bb, r) in &pl.groups {
         segment_rates(
             (tuple(&d.vel[*ba]), tuple(&d.omega[*ba])),
             (tuple(&d.vel[*bb]), tuple(&d.omega[*bb])),
-            rows(&d.seg_dir, r),
-            rows(&d.seg_ra, r),
-            rows(&d.seg_rb, r),
-            &mut d.seg_rate[r.clone()],
+            block_range(r),
+            u,
+            ra,
+            rb,
+            rate,
         );
     }
     d.mt_velocity.fill(0.0);
