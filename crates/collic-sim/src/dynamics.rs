@@ -932,12 +932,16 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
         if fixed {
             let w = tuple(&mw);
             for (body, sign) in [(bu.body2, 1.0), (bu.body1, -1.0)] {
-                if let Some(b) = body.filter(|&b| !m.bodies[b].cols.is_empty()) {
-                    let jw = &d.jw[b * FIXED_NQ..b * FIXED_NQ + FIXED_NQ];
-                    for (t, j) in d.tau_bushing[..FIXED_NQ].iter_mut().zip(jw) {
-                        // sign * x is exact, so this is `+= dot` / `-= dot`
-                        *t += sign * dot(tuple(j), w);
-                    }
+                let Some(b) = body else { continue };
+                // sign * x is exact, so this is `+= dot` / `-= dot`; over
+                // the body's columns (the others are zero), three-column
+                // vertebrae at a compile-time width
+                let (lo, hi) = (m.bodies[b].cols.start, m.bodies[b].cols.end);
+                let row = b * FIXED_NQ;
+                match hi.saturating_sub(lo) {
+                    0 => {}
+                    3 => bushing_columns::<3>(&mut d.tau_bushing[lo..], &d.jw[row + lo..], sign, w),
+                    _ => bushing_columns::<FIXED_NQ>(&mut d.tau_bushing, &d.jw[row..], sign, w),
                 }
             }
             continue;
@@ -974,6 +978,15 @@ fn project_fixed<const N: usize>(
     let (tau, jo, jw) = (&mut tau[..N], &jo[..N], &jw[..N]);
     for c in 0..N {
         tau[c] += dot(tuple(&jo[c]), f) + dot(tuple(&jw[c]), mo);
+    }
+}
+
+/// `tau[c] += sign * (jw[c] . w)` over the first `N` columns of the slices.
+#[inline(always)]
+fn bushing_columns<const N: usize>(tau: &mut [f64], jw: &[V3], sign: f64, w: (f64, f64, f64)) {
+    let (tau, jw) = (&mut tau[..N], &jw[..N]);
+    for c in 0..N {
+        tau[c] += sign * dot(tuple(&jw[c]), w);
     }
 }
 
