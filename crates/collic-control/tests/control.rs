@@ -1343,7 +1343,11 @@ fn pid_ccr_per_signal(
     u.copy_from_slice(&c.stim_init);
     for k in 0..3 {
         let g = c.gains[k];
-        let lim = if g.k_i > 0.0 { 1.0 / g.k_i } else { f64::INFINITY };
+        let lim = if g.k_i > 0.0 {
+            1.0 / g.k_i
+        } else {
+            f64::INFINITY
+        };
         let z = s.states[k];
         let saturated = (z >= lim && e[k] > 0.0) || (z <= -lim && e[k] < 0.0);
         dz[k] = if g.k_i > 0.0 && !saturated { e[k] } else { 0.0 };
@@ -1461,6 +1465,10 @@ fn head_angle_controllers_read_like_per_signal_reads() {
         };
         simulate(&f.model, &sc.motion, &mut c, &o).unwrap();
         assert!(c.checked > 1000 && c.nonzero > 100, "vcr-ccr tau {tau}");
-        assert!(c.nonzero_past_4 > 100, "vcr-ccr tau {tau}: VCR on in {} stages", c.nonzero_past_4);
+        assert!(
+            c.nonzero_past_4 > 100,
+            "vcr-ccr tau {tau}: VCR on in {} stages",
+            c.nonzero_past_4
+        );
     }
 }

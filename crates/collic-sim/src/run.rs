@@ -824,7 +824,12 @@ impl<'m> Simulator<'m> {
         trial(&mut self.xt, &self.x, &self.k[2], h);
         self.stage(t + h, Src::Trial, true, Some(3), false, ctrl)?;
         let c = h / 6.0;
-        let (k0, k1, k2, k3) = (&self.k[0][..n], &self.k[1][..n], &self.k[2][..n], &self.k[3][..n]);
+        let (k0, k1, k2, k3) = (
+            &self.k[0][..n],
+            &self.k[1][..n],
+            &self.k[2][..n],
+            &self.k[3][..n],
+        );
         for (i, x) in self.x[..n].iter_mut().enumerate() {
             *x += c * (k0[i] + 2.0 * k1[i] + 2.0 * k2[i] + k3[i]);
         }
