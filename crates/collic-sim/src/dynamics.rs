@@ -784,11 +784,11 @@ pub fn fwd_velocity(m: &SimModel, d: &mut Data) {
         };
         let mut w = wp;
         let mut wd = wdp;
-        for k in 0..b.rot.len() {
-            let (rate, acc) = (d.axis_rate[bi * 3 + k], d.axis_acc[bi * 3 + k]);
-            let g = d.axes[bi * 3 + k];
-            let gw = g * rate;
-            wd += w.cross(&gw) + g * acc;
+        let ax = bi * 3..bi * 3 + 3;
+        let (rates, accs, axes) = (&d.axis_rate[ax.clone()], &d.axis_acc[ax.clone()], &d.axes[ax]);
+        for ((g, rate), acc) in axes.iter().zip(rates).zip(accs).take(b.rot.len()) {
+            let gw = g * *rate;
+            wd += w.cross(&gw) + g * *acc;
             w += gw;
         }
         // Joint centre F_o in ground, recovered from the child origin.
