@@ -1182,32 +1182,40 @@ impl BodyTerms<'_> {
 /// In-place Cholesky factorisation `a = L L^T` into `l` (row-major, lower).
 pub fn cholesky(a: &[f64], l: &mut [f64], n: usize) -> bool {
     for i in 0..n {
-        for j in 0..=i {
-            let mut s = a[i * n + j];
+        // rows as slices (rows above `i` done, row `i` being written)
+        let (done, rest) = l.split_at_mut(i * n);
+        let li = &mut rest[..n];
+        let ai = &a[i * n..i * n + n];
+        for j in 0..i {
+            let lj = &done[j * n..j * n + n];
+            let mut s = ai[j];
             for k in 0..j {
-                s -= l[i * n + k] * l[j * n + k];
+                s -= li[k] * lj[k];
             }
-            if i == j {
-                if s <= 0.0 || !s.is_finite() {
-                    return false;
-                }
-                l[i * n + i] = s.sqrt();
-            } else {
-                l[i * n + j] = s / l[j * n + j];
-            }
+            li[j] = s / lj[j];
         }
+        let mut s = ai[i];
+        for k in 0..i {
+            s -= li[k] * li[k];
+        }
+        if s <= 0.0 || !s.is_finite() {
+            return false;
+        }
+        li[i] = s.sqrt();
     }
     true
 }
 
 /// Solve `L L^T x = b` in place.
 pub fn cholesky_solve(l: &[f64], b: &mut [f64], n: usize) {
+    let (l, b) = (&l[..n * n], &mut b[..n]);
     for i in 0..n {
+        let li = &l[i * n..i * n + n];
         let mut s = b[i];
         for k in 0..i {
-            s -= l[i * n + k] * b[k];
+            s -= li[k] * b[k];
         }
-        b[i] = s / l[i * n + i];
+        b[i] = s / li[i];
     }
     for i in (0..n).rev() {
         let mut s = b[i];
