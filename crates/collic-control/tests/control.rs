@@ -11,6 +11,15 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// `$COLLIC_SHARED/data`, else the repository's `../shared/data` (so the
+/// tests also run from a worktree elsewhere).
+fn shared_data() -> PathBuf {
+    std::env::var_os("COLLIC_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("../shared"))
+        .join("data")
+}
+
 struct Fixture {
     model: SimModel,
     stim_init: Vec<f64>,
@@ -410,7 +419,7 @@ impl collic_sim::Controller for Recorder {
 #[test]
 fn vcr_ccr_on_nbdl_frontal_flexors_first_vcr_after_5_deg() {
     let f = impact_fixture();
-    let dir = root().join("../shared/data/nbdl-15g-frontal");
+    let dir = shared_data().join("nbdl-15g-frontal");
     let anat = Anatomy::new(&f.model).unwrap();
     for run_no in 1635..=1639 {
         let sc =
@@ -562,7 +571,7 @@ fn builtin_scenarios_validate_and_round_trip_as_json() {
         let (s, f) = if name == "nbdl-frontal" {
             (
                 scenario::nbdl_frontal_from_csv(
-                    &root().join("../shared/data/nbdl-15g-frontal/nbdl_15g_frontal_run1635.csv"),
+                    &shared_data().join("nbdl-15g-frontal/nbdl_15g_frontal_run1635.csv"),
                 )
                 .unwrap(),
                 impact_fixture(),
@@ -856,7 +865,7 @@ fn toml_scenarios_load_like_json() {
         .collect();
     all.push(
         scenario::nbdl_frontal_from_csv(
-            &root().join("../shared/data/nbdl-15g-frontal/nbdl_15g_frontal_run1635.csv"),
+            &shared_data().join("nbdl-15g-frontal/nbdl_15g_frontal_run1635.csv"),
         )
         .unwrap(),
     );
@@ -920,8 +929,8 @@ fn bad_toml_scenarios_name_the_field() {
 // ---------------------------------------------------------------- NBDL runs
 
 fn nbdl_run(set: &str, run: u32) -> Option<PathBuf> {
-    let p = root().join(format!(
-        "../shared/data/nbdl-{set}-frontal/nbdl_{set}_frontal_run{run}.csv"
+    let p = shared_data().join(format!(
+        "nbdl-{set}-frontal/nbdl_{set}_frontal_run{run}.csv"
     ));
     if p.is_file() {
         Some(p)
