@@ -49,6 +49,25 @@ fn delay_runs(tau: &[f64], n: usize) -> impl Iterator<Item = (usize, usize)> + '
     })
 }
 
+collic_sim::dispatch! {
+/// `u[i] += a v[i]` over the common length, compiled for x86-64-v3 and
+/// baseline (bit-identical: no fused multiply-add).
+fn add_scaled(u: &mut [f64], a: f64, v: &[f64]) {
+    for (ui, ci) in u.iter_mut().zip(v) {
+        *ui += a * ci;
+    }
+}
+}
+
+collic_sim::dispatch! {
+/// `u[i] = clamp(u[i], 0, 1)`, compiled for x86-64-v3 and baseline.
+fn clamp_unit(u: &mut [f64]) {
+    for ui in u.iter_mut() {
+        *ui = ui.clamp(0.0, 1.0);
+    }
+}
+}
+
 /// Muscle-length stretch reflex (DiL calibration paper, eq. 1):
 /// `Stim_i = Stim_max,i if eps_i(t - tau_i) > delta_eps_lim,i else Stim_init,i`,
 /// `eps_i = (l_i(t - tau_i) - l_0,i) / l_0,i`.
@@ -115,16 +134,16 @@ impl Controller for Pd {
             let k = end - i;
             s.at_delay(self.tau[i])
                 .muscle_strains_and_rates(i, &mut strain[..k], &mut rate[..k]);
-            let (si, kp, kd) = (
-                &self.stim_init[i..end],
-                &self.k_p[i..end],
-                &self.k_d[i..end],
+            pd_law(
+                (
+                    &self.stim_init[i..end],
+                    &self.k_p[i..end],
+                    &self.k_d[i..end],
+                ),
+                &strain[..k],
+                &rate[..k],
+                &mut u[i..end],
             );
-            let (u, strain, rate) = (&mut u[i..end], &strain[..k], &rate[..k]);
-            for j in 0..k {
-                let v = si[j] + kp[j] * strain[j] + kd[j] * rate[j];
-                u[j] = v.clamp(0.0, 1.0);
-            }
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
@@ -133,6 +152,20 @@ impl Controller for Pd {
     fn max_delay(&self) -> f64 {
         self.tau.iter().cloned().fold(0.0, f64::max)
     }
+}
+
+collic_sim::dispatch! {
+/// [`Pd`]'s law over a run of muscles, `u = clamp(Stim_init + k_p eps +
+/// k_d rate)`, compiled for x86-64-v3 and baseline (bit-identical).
+fn pd_law(gains: (&[f64], &[f64], &[f64]), strain: &[f64], rate: &[f64], u: &mut [f64]) {
+    let (si, kp, kd) = gains;
+    let n = u.len();
+    let (si, kp, kd, strain, rate) = (&si[..n], &kp[..n], &kd[..n], &strain[..n], &rate[..n]);
+    for j in 0..n {
+        let v = si[j] + kp[j] * strain[j] + kd[j] * rate[j];
+        u[j] = v.clamp(0.0, 1.0);
+    }
+}
 }
 
 /// The co-contraction setpoint of [`PidCcr`] (the paper's Variable
@@ -317,20 +350,13 @@ impl Controller for PidCcr {
                 continue;
             }
             let v = &self.recruitment.axes[k][if o > 0.0 { 0 } else { 1 }].coefficients;
-            let a = o.abs();
-            for (ui, ci) in u.iter_mut().zip(v) {
-                *ui += a * ci;
-            }
+            add_scaled(u, o.abs(), v);
         }
         let c = self.setpoint.at(t);
         if c > 0.0 {
-            for (ui, ci) in u.iter_mut().zip(&self.recruitment.ccr.coefficients) {
-                *ui += c * ci;
-            }
+            add_scaled(u, c, &self.recruitment.ccr.coefficients);
         }
-        for ui in u.iter_mut() {
-            *ui = ui.clamp(0.0, 1.0);
-        }
+        clamp_unit(u);
     }
     fn init(&mut self, model: &SimModel, s: &Sensors<'_>) -> Result<(), SimError> {
         check_len("pid-ccr", self.stim_init.len(), model)?;
@@ -575,12 +601,22 @@ pub struct OpenLoop {
     pub pulse: Vec<Option<Pulse>>,
 }
 
+collic_sim::dispatch! {
+/// [`OpenLoop`]'s excitations, compiled for x86-64-v3 and baseline
+/// (bit-identical: no fused multiply-add).
+fn open_loop(t: f64, stim_init: &[f64], pulse: &[Option<Pulse>], u: &mut [f64]) {
+    let n = u.len();
+    let (stim_init, pulse) = (&stim_init[..n], &pulse[..n]);
+    for i in 0..n {
+        let p = pulse[i].map(|p| p.at(t)).unwrap_or(0.0);
+        u[i] = stim_init[i].max(p).clamp(0.0, 1.0);
+    }
+}
+}
+
 impl Controller for OpenLoop {
     fn excite(&mut self, t: f64, _s: &Sensors<'_>, u: &mut [f64]) {
-        for (i, ui) in u.iter_mut().enumerate() {
-            let p = self.pulse[i].map(|p| p.at(t)).unwrap_or(0.0);
-            *ui = self.stim_init[i].max(p).clamp(0.0, 1.0);
-        }
+        open_loop(t, &self.stim_init, &self.pulse, u);
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
         check_len("open-loop", self.stim_init.len(), model)?;
