@@ -91,14 +91,15 @@ impl Controller for Reflex {
         for (i, end) in delay_runs(&self.tau, u.len()) {
             let k = end - i;
             s.at_delay(self.tau[i]).muscle_strains(i, &mut strain[..k]);
-            for (j, eps) in strain[..k].iter().enumerate() {
-                let m = i + j;
-                u[m] = if *eps > self.delta_eps_lim[m] {
-                    self.stim_max[m]
-                } else {
-                    self.stim_init[m]
-                };
-            }
+            reflex_law(
+                (
+                    &self.stim_init[i..end],
+                    &self.stim_max[i..end],
+                    &self.delta_eps_lim[i..end],
+                ),
+                &strain[..k],
+                &mut u[i..end],
+            );
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
@@ -107,6 +108,19 @@ impl Controller for Reflex {
     fn max_delay(&self) -> f64 {
         self.tau.iter().cloned().fold(0.0, f64::max)
     }
+}
+
+collic_sim::dispatch! {
+/// [`Reflex`]'s law over a run of muscles, `u = Stim_max if eps >
+/// delta_eps_lim else Stim_init`, compiled for x86-64-v3 and baseline.
+fn reflex_law(levels: (&[f64], &[f64], &[f64]), strain: &[f64], u: &mut [f64]) {
+    let (init, max, lim) = levels;
+    let n = u.len();
+    let (init, max, lim, strain) = (&init[..n], &max[..n], &lim[..n], &strain[..n]);
+    for j in 0..n {
+        u[j] = if strain[j] > lim[j] { max[j] } else { init[j] };
+    }
+}
 }
 
 /// Muscle-length PD (DiL calibration paper, eq. 2):
