@@ -21,24 +21,18 @@ fn check_len(what: &str, n: usize, model: &SimModel) -> Result<(), SimError> {
     Ok(())
 }
 
-/// Head-relative angular rates reordered to the angle order `[z, x, y]`.
+/// Angular rates `[x, y, z]` reordered to the angle order `[z, x, y]`
+/// (head-relative: in the T1 frame; head in space: in ground). The z
+/// component is exactly the rate of the first Z-X-Y angle; x and y are the
+/// rates of the other two for small angles.
 #[inline]
-fn rates_zxy(s: &Sensors<'_>, delay: f64) -> [f64; 3] {
-    let w = s.head_rates(delay);
+fn zxy(w: [f64; 3]) -> [f64; 3] {
     [w[2], w[0], w[1]]
 }
 
-/// Head-in-space angular rates (ground frame) reordered to the angle order
-/// `[z, x, y]`. The z component is exactly the rate of the first Z-X-Y
-/// angle; x and y are the rates of the other two for small angles.
-#[inline]
-fn ground_rates_zxy(s: &Sensors<'_>, delay: f64) -> [f64; 3] {
-    let w = s.head_rates_ground(delay);
-    [w[2], w[0], w[1]]
-}
-
-/// Most muscles read per delayed pass of [`Reflex`] and [`Pd`] (their stack buffers).
-const DELAY_RUN: usize = 16;
+/// Most muscles read per delayed pass of [`Reflex`] and [`Pd`] (their stack
+/// buffers; the HYOID's 72 muscles at one delay are one pass).
+const DELAY_RUN: usize = 128;
 
 /// `(first, end)` of the runs of equal delays in `tau[..n]`, each at most
 /// [`DELAY_RUN`] long (one stencil look-up per run).
@@ -48,13 +42,30 @@ fn delay_runs(tau: &[f64], n: usize) -> impl Iterator<Item = (usize, usize)> + '
         if i >= n {
             return None;
         }
-        let first = i;
-        i += 1;
-        while i < n && i - first < DELAY_RUN && tau[i] == tau[first] {
-            i += 1;
-        }
+        let (first, t0) = (i, tau[i]);
+        let rest = &tau[first + 1..n.min(first + DELAY_RUN)];
+        i += 1 + rest.iter().take_while(|&&x| x == t0).count();
         Some((first, i))
     })
+}
+
+collic_sim::dispatch! {
+/// `u[i] += a v[i]` over the common length, compiled for x86-64-v3 and
+/// baseline (bit-identical: no fused multiply-add).
+fn add_scaled(u: &mut [f64], a: f64, v: &[f64]) {
+    for (ui, ci) in u.iter_mut().zip(v) {
+        *ui += a * ci;
+    }
+}
+}
+
+collic_sim::dispatch! {
+/// `u[i] = clamp(u[i], 0, 1)`, compiled for x86-64-v3 and baseline.
+fn clamp_unit(u: &mut [f64]) {
+    for ui in u.iter_mut() {
+        *ui = ui.clamp(0.0, 1.0);
+    }
+}
 }
 
 /// Muscle-length stretch reflex (DiL calibration paper, eq. 1):
@@ -80,14 +91,15 @@ impl Controller for Reflex {
         for (i, end) in delay_runs(&self.tau, u.len()) {
             let k = end - i;
             s.at_delay(self.tau[i]).muscle_strains(i, &mut strain[..k]);
-            for (j, eps) in strain[..k].iter().enumerate() {
-                let m = i + j;
-                u[m] = if *eps > self.delta_eps_lim[m] {
-                    self.stim_max[m]
-                } else {
-                    self.stim_init[m]
-                };
-            }
+            reflex_law(
+                (
+                    &self.stim_init[i..end],
+                    &self.stim_max[i..end],
+                    &self.delta_eps_lim[i..end],
+                ),
+                &strain[..k],
+                &mut u[i..end],
+            );
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
@@ -96,6 +108,19 @@ impl Controller for Reflex {
     fn max_delay(&self) -> f64 {
         self.tau.iter().cloned().fold(0.0, f64::max)
     }
+}
+
+collic_sim::dispatch! {
+/// [`Reflex`]'s law over a run of muscles, `u = Stim_max if eps >
+/// delta_eps_lim else Stim_init`, compiled for x86-64-v3 and baseline.
+fn reflex_law(levels: (&[f64], &[f64], &[f64]), strain: &[f64], u: &mut [f64]) {
+    let (init, max, lim) = levels;
+    let n = u.len();
+    let (init, max, lim, strain) = (&init[..n], &max[..n], &lim[..n], &strain[..n]);
+    for j in 0..n {
+        u[j] = if strain[j] > lim[j] { max[j] } else { init[j] };
+    }
+}
 }
 
 /// Muscle-length PD (DiL calibration paper, eq. 2):
@@ -123,11 +148,16 @@ impl Controller for Pd {
             let k = end - i;
             s.at_delay(self.tau[i])
                 .muscle_strains_and_rates(i, &mut strain[..k], &mut rate[..k]);
-            for j in 0..k {
-                let m = i + j;
-                let v = self.stim_init[m] + self.k_p[m] * strain[j] + self.k_d[m] * rate[j];
-                u[m] = v.clamp(0.0, 1.0);
-            }
+            pd_law(
+                (
+                    &self.stim_init[i..end],
+                    &self.k_p[i..end],
+                    &self.k_d[i..end],
+                ),
+                &strain[..k],
+                &rate[..k],
+                &mut u[i..end],
+            );
         }
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
@@ -136,6 +166,20 @@ impl Controller for Pd {
     fn max_delay(&self) -> f64 {
         self.tau.iter().cloned().fold(0.0, f64::max)
     }
+}
+
+collic_sim::dispatch! {
+/// [`Pd`]'s law over a run of muscles, `u = clamp(Stim_init + k_p eps +
+/// k_d rate)`, compiled for x86-64-v3 and baseline (bit-identical).
+fn pd_law(gains: (&[f64], &[f64], &[f64]), strain: &[f64], rate: &[f64], u: &mut [f64]) {
+    let (si, kp, kd) = gains;
+    let n = u.len();
+    let (si, kp, kd, strain, rate) = (&si[..n], &kp[..n], &kd[..n], &strain[..n], &rate[..n]);
+    for j in 0..n {
+        let v = si[j] + kp[j] * strain[j] + kd[j] * rate[j];
+        u[j] = v.clamp(0.0, 1.0);
+    }
+}
 }
 
 /// The co-contraction setpoint of [`PidCcr`] (the paper's Variable
@@ -290,10 +334,11 @@ impl PidCcr {
         }
     }
 
-    /// Angle errors `ref - angle(t - tau)`.
-    fn errors(&self, s: &Sensors<'_>) -> [f64; 3] {
-        let ang = s.head_angles(self.tau);
-        [0, 1, 2].map(|k| self.reference[k] - ang[k])
+    /// Angle errors `ref - angle(t - tau)` and the angular rates (angle
+    /// order), one history look-up for both.
+    fn errors_and_rates(&self, s: &Sensors<'_>) -> ([f64; 3], [f64; 3]) {
+        let (ang, w) = s.at_delay(self.tau).head_angles_and_rates();
+        ([0, 1, 2].map(|k| self.reference[k] - ang[k]), zxy(w))
     }
 
     /// The reference head angles `[pitch, roll, yaw]` (rad): those at the start of the run.
@@ -304,8 +349,7 @@ impl PidCcr {
 
 impl Controller for PidCcr {
     fn excite(&mut self, t: f64, s: &Sensors<'_>, u: &mut [f64]) {
-        let e = self.errors(s);
-        let rate = rates_zxy(s, self.tau);
+        let (e, rate) = self.errors_and_rates(s);
         u.copy_from_slice(&self.stim_init);
         for k in 0..3 {
             let g = self.gains[k];
@@ -320,20 +364,13 @@ impl Controller for PidCcr {
                 continue;
             }
             let v = &self.recruitment.axes[k][if o > 0.0 { 0 } else { 1 }].coefficients;
-            let a = o.abs();
-            for (ui, ci) in u.iter_mut().zip(v) {
-                *ui += a * ci;
-            }
+            add_scaled(u, o.abs(), v);
         }
         let c = self.setpoint.at(t);
         if c > 0.0 {
-            for (ui, ci) in u.iter_mut().zip(&self.recruitment.ccr.coefficients) {
-                *ui += c * ci;
-            }
+            add_scaled(u, c, &self.recruitment.ccr.coefficients);
         }
-        for ui in u.iter_mut() {
-            *ui = ui.clamp(0.0, 1.0);
-        }
+        clamp_unit(u);
     }
     fn init(&mut self, model: &SimModel, s: &Sensors<'_>) -> Result<(), SimError> {
         check_len("pid-ccr", self.stim_init.len(), model)?;
@@ -352,7 +389,7 @@ impl Controller for PidCcr {
         3
     }
     fn state_rates(&mut self, _t: f64, s: &Sensors<'_>, dz: &mut [f64]) {
-        let e = self.errors(s);
+        let (e, _) = self.errors_and_rates(s);
         for k in 0..3 {
             let (z, lim) = (s.states[k], self.integral_limit(k));
             let saturated = (z >= lim && e[k] > 0.0) || (z <= -lim && e[k] < 0.0);
@@ -446,10 +483,12 @@ impl VcrCcr {
     /// whether the VCR is on (any head angle in space past the threshold).
     fn inputs(&self, s: &Sensors<'_>) -> ([[f64; 4]; 4], bool) {
         let g = self.gains;
-        let ang = self.head_rotation(s);
-        let rate = ground_rates_zxy(s, g.tau);
-        let active = ang.iter().any(|a| a.abs() > g.vcr_threshold);
+        // One history look-up for every signal (all at the same delay).
         let d = s.at_delay(g.tau);
+        let (a, w) = d.head_angles_and_rates_ground();
+        let ang = [0, 1, 2].map(|k| a[k] - self.reference[k]);
+        let rate = zxy(w);
+        let active = ang.iter().any(|a| a.abs() > g.vcr_threshold);
         let mut out = [[0.0; 4]; 4];
         for (grp, o) in out.iter_mut().enumerate() {
             let m = self.anatomy.monitored[grp];
@@ -576,12 +615,22 @@ pub struct OpenLoop {
     pub pulse: Vec<Option<Pulse>>,
 }
 
+collic_sim::dispatch! {
+/// [`OpenLoop`]'s excitations, compiled for x86-64-v3 and baseline
+/// (bit-identical: no fused multiply-add).
+fn open_loop(t: f64, stim_init: &[f64], pulse: &[Option<Pulse>], u: &mut [f64]) {
+    let n = u.len();
+    let (stim_init, pulse) = (&stim_init[..n], &pulse[..n]);
+    for i in 0..n {
+        let p = pulse[i].map(|p| p.at(t)).unwrap_or(0.0);
+        u[i] = stim_init[i].max(p).clamp(0.0, 1.0);
+    }
+}
+}
+
 impl Controller for OpenLoop {
     fn excite(&mut self, t: f64, _s: &Sensors<'_>, u: &mut [f64]) {
-        for (i, ui) in u.iter_mut().enumerate() {
-            let p = self.pulse[i].map(|p| p.at(t)).unwrap_or(0.0);
-            *ui = self.stim_init[i].max(p).clamp(0.0, 1.0);
-        }
+        open_loop(t, &self.stim_init, &self.pulse, u);
     }
     fn init(&mut self, model: &SimModel, _s: &Sensors<'_>) -> Result<(), SimError> {
         check_len("open-loop", self.stim_init.len(), model)?;

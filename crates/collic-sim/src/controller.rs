@@ -182,9 +182,15 @@ impl History {
     }
 
     fn slot(&self, k: usize) -> usize {
-        // k-th oldest frame
+        // k-th oldest frame: `(head + cap - len + k) % cap` without the
+        // division (head < cap and k < len <= cap: the sum is below 2 cap)
         let cap = self.times.len();
-        (self.head + cap - self.len + k) % cap
+        let x = self.head + cap - self.len + k;
+        if x >= cap {
+            x - cap
+        } else {
+            x
+        }
     }
 
     fn time(&self, k: usize) -> f64 {
@@ -436,38 +442,98 @@ impl<'a> Sensors<'a> {
     /// Head angles relative to T1 `[about z, about x, about y]` (rad), delayed.
     #[inline]
     pub fn head_angles(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_angle(k)))
+        self.at_delay(delay).head_angles()
     }
 
     /// Head angular velocity relative to T1 in the T1 frame `[x, y, z]` (rad/s), delayed.
     #[inline]
     pub fn head_rates(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_rate(k)))
+        self.at_delay(delay).head_rates()
     }
 
     /// Head angles in space (ground) `[about z, about x, about y]` (rad), delayed:
     /// what the vestibular system senses.
     #[inline]
     pub fn head_angles_ground(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_angle_ground(k)))
+        self.at_delay(delay).head_angles_ground()
     }
 
     /// Head angular velocity in ground `[x, y, z]` (rad/s), delayed.
     #[inline]
     pub fn head_rates_ground(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_rate_ground(k)))
+        self.at_delay(delay).head_rates_ground()
     }
 
     /// Head linear acceleration (ground frame, m/s^2), delayed.
     #[inline]
     pub fn head_acceleration(&self, delay: f64) -> [f64; 3] {
-        let d = self.at_delay(delay);
-        [0, 1, 2].map(|k| d.get(self.layout.head_acc(k)))
+        self.at_delay(delay).head_acceleration()
     }
+}
+
+/// `cw cur[i] + w_0 f_0[i] + ... + w_3 f_3[i]` with `w` and `cw` the
+/// stencil's weights, evaluated in the order of [`History::value`]
+/// (starting from `0.0` without a current frame: `cur` empty), so the
+/// values are bit for bit those of one signal at a time.
+#[inline(always)]
+fn stencil_value(st: &Stencil, cur: &[f64], f: &[&[f64]; 4], i: usize) -> f64 {
+    let mut v = match cur.get(i) {
+        Some(c) => st.current * c,
+        None => 0.0,
+    };
+    for j in 0..4 {
+        v += st.weights[j] * f[j][i];
+    }
+    v
+}
+
+/// `out[i]` = the stencil's value of each signal ([`stencil_value`]; the
+/// rows `f` as long as `out`, `cur` as long or empty), one pass.
+#[inline(always)]
+fn fill_values(st: &Stencil, cur: &[f64], f: [&[f64]; 4], out: &mut [f64]) {
+    let n = out.len();
+    let f = [&f[0][..n], &f[1][..n], &f[2][..n], &f[3][..n]];
+    if cur.is_empty() {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = stencil_value(st, &[], &f, i);
+        }
+    } else {
+        let cur = &cur[..n];
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = stencil_value(st, cur, &f, i);
+        }
+    }
+}
+
+crate::dispatch! {
+/// [`fill_values`], compiled twice.
+fn stencil_values(st: &Stencil, cur: &[f64], f: [&[f64]; 4], out: &mut [f64]) {
+    fill_values(st, cur, f, out)
+}
+}
+
+crate::dispatch! {
+/// `out[i] = (v_i - l0[i]) / l0[i]` (`strain`) or `v_i / l0[i]`, `v_i` the
+/// stencil's value ([`fill_values`]), compiled twice.
+fn stencil_ratios(st: &Stencil, cur: &[f64], f: [&[f64]; 4], l0: &[f64], strain: bool, out: &mut [f64]) {
+    fill_values(st, cur, f, out);
+    let l0 = &l0[..out.len()];
+    if strain {
+        for (o, l) in out.iter_mut().zip(l0) {
+            *o = (*o - l) / l;
+        }
+    } else {
+        for (o, l) in out.iter_mut().zip(l0) {
+            *o /= l;
+        }
+    }
+}
+}
+
+/// `[a, b, c, d, e, f]` as `([a, b, c], [d, e, f])`.
+#[inline]
+fn split6(v: [f64; 6]) -> ([f64; 3], [f64; 3]) {
+    ([v[0], v[1], v[2]], [v[3], v[4], v[5]])
 }
 
 /// The sensor signals at one delay ([`Sensors::at_delay`]).
@@ -490,26 +556,26 @@ impl Delayed<'_> {
     /// [`Delayed::get`] of each).
     #[inline]
     pub fn get_range(&self, first: usize, out: &mut [f64]) {
+        let (st, cur, rows) = self.rows(first, out.len());
+        stencil_values(st, cur, rows, out);
+    }
+
+    /// The stencil, the current frame's signals `first..first + n` and the
+    /// four stencil frames' rows of them.
+    #[inline]
+    fn rows(&self, first: usize, n: usize) -> (&Stencil, &[f64], [&[f64]; 4]) {
         let s = self.sensors;
-        let st = &self.stencil;
-        let n = out.len();
-        if st.current != 0.0 {
-            let cur = &s.current[first..first + n];
-            for (o, c) in out.iter_mut().zip(cur) {
-                *o = st.current * c;
-            }
-        } else {
-            out.fill(0.0);
-        }
         let w = s.history.width;
-        for j in 0..4 {
-            let start = st.slots[j] * w + first;
-            let row = &s.history.frames[start..start + n];
-            let wj = st.weights[j];
-            for (o, f) in out.iter_mut().zip(row) {
-                *o += wj * f;
-            }
-        }
+        let row = |j: usize| {
+            let start = self.stencil.slots[j] * w + first;
+            &s.history.frames[start..start + n]
+        };
+        let cur: &[f64] = if self.stencil.current != 0.0 {
+            &s.current[first..first + n]
+        } else {
+            &[]
+        };
+        (&self.stencil, cur, [row(0), row(1), row(2), row(3)])
     }
 
     /// Strains of muscles `first..first + strain.len()`, one pass for all
@@ -518,11 +584,9 @@ impl Delayed<'_> {
     pub fn muscle_strains(&self, first: usize, strain: &mut [f64]) {
         let s = self.sensors;
         let n = strain.len();
-        self.get_range(s.layout.length(first), strain);
+        let (st, cur, rows) = self.rows(s.layout.length(first), n);
         let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
-        for i in 0..n {
-            strain[i] = (strain[i] - l0[i]) / l0[i];
-        }
+        stencil_ratios(st, cur, rows, l0, true, strain);
     }
 
     /// Strains and strain rates of muscles `first..first + strain.len()`
@@ -533,14 +597,66 @@ impl Delayed<'_> {
     pub fn muscle_strains_and_rates(&self, first: usize, strain: &mut [f64], rate: &mut [f64]) {
         let s = self.sensors;
         let n = strain.len();
-        let rate = &mut rate[..n];
-        self.get_range(s.layout.length(first), strain);
-        self.get_range(s.layout.velocity(first), rate);
         let l0 = &s.initial[s.layout.length(first)..s.layout.length(first) + n];
-        for i in 0..n {
-            strain[i] = (strain[i] - l0[i]) / l0[i];
-            rate[i] /= l0[i];
-        }
+        let (st, cur, rows) = self.rows(s.layout.length(first), n);
+        stencil_ratios(st, cur, rows, l0, true, strain);
+        let (st, cur, rows) = self.rows(s.layout.velocity(first), n);
+        stencil_ratios(st, cur, rows, l0, false, &mut rate[..n]);
+    }
+
+    /// Signals `first..first + N` of the frame layout, in one pass per
+    /// stencil frame ([`Delayed::get_range`]; bit for bit the values of
+    /// [`Delayed::get`] of each).
+    #[inline]
+    pub fn get_array<const N: usize>(&self, first: usize) -> [f64; N] {
+        let mut out = [0.0; N];
+        self.get_range(first, &mut out);
+        out
+    }
+
+    /// Head angles relative to T1 `[about z, about x, about y]` (rad).
+    #[inline]
+    pub fn head_angles(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_angle(0))
+    }
+
+    /// Head angular velocity relative to T1 in the T1 frame `[x, y, z]` (rad/s).
+    #[inline]
+    pub fn head_rates(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_rate(0))
+    }
+
+    /// Head angles relative to T1 and the relative angular velocity
+    /// ([`Delayed::head_angles`], [`Delayed::head_rates`]) in one pass.
+    #[inline]
+    pub fn head_angles_and_rates(&self) -> ([f64; 3], [f64; 3]) {
+        split6(self.get_array(self.sensors.layout.head_angle(0)))
+    }
+
+    /// Head angles in space (ground) `[about z, about x, about y]` (rad).
+    #[inline]
+    pub fn head_angles_ground(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_angle_ground(0))
+    }
+
+    /// Head angular velocity in ground `[x, y, z]` (rad/s).
+    #[inline]
+    pub fn head_rates_ground(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_rate_ground(0))
+    }
+
+    /// Head angles and angular velocity in ground
+    /// ([`Delayed::head_angles_ground`], [`Delayed::head_rates_ground`]) in
+    /// one pass.
+    #[inline]
+    pub fn head_angles_and_rates_ground(&self) -> ([f64; 3], [f64; 3]) {
+        split6(self.get_array(self.sensors.layout.head_angle_ground(0)))
+    }
+
+    /// Head linear acceleration (ground frame, m/s^2).
+    #[inline]
+    pub fn head_acceleration(&self) -> [f64; 3] {
+        self.get_array(self.sensors.layout.head_acc(0))
     }
 
     /// Strain of muscle `i`.
@@ -765,6 +881,27 @@ mod tests {
             d.get_range(2 * layout.nm, &mut g);
             for (j, v) in g.iter().enumerate() {
                 assert_eq!(v.to_bits(), d.get(2 * layout.nm + j).to_bits());
+            }
+            // the head signals, one pass per group
+            let l = layout;
+            let ((a, w), (ag, wg)) = (d.head_angles_and_rates(), d.head_angles_and_rates_ground());
+            let acc = d.head_acceleration();
+            for k in 0..3 {
+                for (v, idx) in [
+                    (a[k], l.head_angle(k)),
+                    (w[k], l.head_rate(k)),
+                    (ag[k], l.head_angle_ground(k)),
+                    (wg[k], l.head_rate_ground(k)),
+                    (acc[k], l.head_acc(k)),
+                    (d.head_angles()[k], l.head_angle(k)),
+                    (d.head_rates()[k], l.head_rate(k)),
+                    (d.head_angles_ground()[k], l.head_angle_ground(k)),
+                    (d.head_rates_ground()[k], l.head_rate_ground(k)),
+                    (s.head_angles(delay)[k], l.head_angle(k)),
+                    (s.head_rates_ground(delay)[k], l.head_rate_ground(k)),
+                ] {
+                    assert_eq!(v.to_bits(), d.get(idx).to_bits(), "{delay}: {idx}");
+                }
             }
         }
     }

@@ -340,52 +340,26 @@ fn tuple(v: &V3) -> (f64, f64, f64) {
     (v.x, v.y, v.z)
 }
 
-/// `[x[r], y[r], z[r]]` of a row triple.
-#[inline(always)]
-fn rows<'a>(v: &'a [Vec<f64>; 3], r: &std::ops::Range<usize>) -> [&'a [f64]; 3] {
-    [&v[0][r.clone()], &v[1][r.clone()], &v[2][r.clone()]]
-}
-
-/// Mutable [`rows`].
-#[inline(always)]
-fn rows_mut<'a>(v: &'a mut [Vec<f64>; 3], r: &std::ops::Range<usize>) -> [&'a mut [f64]; 3] {
-    let [x, y, z] = v;
-    [&mut x[r.clone()], &mut y[r.clone()], &mut z[r.clone()]]
-}
-
-/// One group of path segments, position stage (the slices are separate
-/// arguments, so the compiler knows they do not overlap and vectorises;
-/// blocks of [`LANES`], the group's length being a multiple of it).
+/// Blocks `blocks` of path segments (one body-pair group), position stage:
+/// lengths, unit vectors, the points' offsets from their body origins,
+/// each block's lanes computed as vectors. The arrays are the whole plan's
+/// in blocks of [`LANES`] (chunked once per evaluation, not per group).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn segment_geometry(
     rm: (&[f64; 9], &[f64; 9]),
     o: ((f64, f64, f64), (f64, f64, f64)),
-    [ax, ay, az]: [&[f64]; 3],
-    [bx, by, bz]: [&[f64]; 3],
-    len: &mut [f64],
-    [dx, dy, dz]: [&mut [f64]; 3],
-    [rax, ray, raz]: [&mut [f64]; 3],
-    [rbx, rby, rbz]: [&mut [f64]; 3],
+    blocks: std::ops::Range<usize>,
+    [ax, ay, az]: [&[[f64; LANES]]; 3],
+    [bx, by, bz]: [&[[f64; LANES]]; 3],
+    len: &mut [[f64; LANES]],
+    [dx, dy, dz]: [&mut [[f64; LANES]]; 3],
+    [rax, ray, raz]: [&mut [[f64; LANES]]; 3],
+    [rbx, rby, rbz]: [&mut [[f64; LANES]]; 3],
 ) {
     let (ra_m, rb_m) = rm;
     let (oa, ob) = o;
-    let nb = len.len() / LANES;
-    let (ax, ay, az) = (blocks(ax, nb), blocks(ay, nb), blocks(az, nb));
-    let (bx, by, bz) = (blocks(bx, nb), blocks(by, nb), blocks(bz, nb));
-    let len = blocks_mut(len, nb);
-    let (dx, dy, dz) = (blocks_mut(dx, nb), blocks_mut(dy, nb), blocks_mut(dz, nb));
-    let (rax, ray, raz) = (
-        blocks_mut(rax, nb),
-        blocks_mut(ray, nb),
-        blocks_mut(raz, nb),
-    );
-    let (rbx, rby, rbz) = (
-        blocks_mut(rbx, nb),
-        blocks_mut(rby, nb),
-        blocks_mut(rbz, nb),
-    );
-    for k in 0..nb {
+    for k in blocks {
         let (ax, ay, az, bx, by, bz) = (ax[k], ay[k], az[k], bx[k], by[k], bz[k]);
         let mut o = [[0.0; LANES]; 10];
         for l in 0..LANES {
@@ -429,22 +403,48 @@ fn blocks_mut(x: &mut [f64], nb: usize) -> &mut [[f64; LANES]] {
     &mut x.as_chunks_mut::<LANES>().0[..nb]
 }
 
+/// [`blocks`] of x, y, z rows.
+#[inline(always)]
+fn blocks3(v: &[Vec<f64>; 3], nb: usize) -> [&[[f64; LANES]]; 3] {
+    [blocks(&v[0], nb), blocks(&v[1], nb), blocks(&v[2], nb)]
+}
+
+/// [`blocks_mut`] of x, y, z rows.
+#[inline(always)]
+fn blocks3_mut(v: &mut [Vec<f64>; 3], nb: usize) -> [&mut [[f64; LANES]]; 3] {
+    let [x, y, z] = v;
+    [blocks_mut(x, nb), blocks_mut(y, nb), blocks_mut(z, nb)]
+}
+
+/// The blocks of a group's lane range (a multiple of [`LANES`]).
+#[inline(always)]
+fn block_range(r: &std::ops::Range<usize>) -> std::ops::Range<usize> {
+    r.start / LANES..r.end / LANES
+}
+
 /// Path segments, position stage: per body-pair group (both bodies' poses
 /// read once), lengths, unit vectors and the points' offsets from their
 /// body origins; then the musculotendon lengths.
 #[inline(always)]
 fn segments_position(m: &SimModel, d: &mut Data) {
     let pl = &m.paths;
+    let nb = pl.width() / LANES;
+    let (la, lb) = (blocks3(&pl.local_a, nb), blocks3(&pl.local_b, nb));
+    let len = blocks_mut(&mut d.seg_len, nb);
+    let [dx, dy, dz] = blocks3_mut(&mut d.seg_dir, nb);
+    let [rax, ray, raz] = blocks3_mut(&mut d.seg_ra, nb);
+    let [rbx, rby, rbz] = blocks3_mut(&mut d.seg_rb, nb);
     for (ba, bb, r) in &pl.groups {
         segment_geometry(
             (&entries(&d.rot[*ba]), &entries(&d.rot[*bb])),
             (tuple(&d.origin[*ba]), tuple(&d.origin[*bb])),
-            rows(&pl.local_a, r),
-            rows(&pl.local_b, r),
-            &mut d.seg_len[r.clone()],
-            rows_mut(&mut d.seg_dir, r),
-            rows_mut(&mut d.seg_ra, r),
-            rows_mut(&mut d.seg_rb, r),
+            block_range(r),
+            la,
+            lb,
+            len,
+            [&mut *dx, &mut *dy, &mut *dz],
+            [&mut *rax, &mut *ray, &mut *raz],
+            [&mut *rbx, &mut *rby, &mut *rbz],
         );
     }
     d.mt_length.copy_from_slice(&pl.fixed_length);
@@ -453,34 +453,31 @@ fn segments_position(m: &SimModel, d: &mut Data) {
     }
 }
 
-/// One group of path segments, velocity stage: `u . (v_b - v_a)`.
+/// One group of path segments (its `blocks`), velocity stage:
+/// `u . (v_b - v_a)`, each block's lanes as vectors (the arrays the whole
+/// plan's in blocks of [`LANES`]).
 #[inline(always)]
 fn segment_rates(
     a: ((f64, f64, f64), (f64, f64, f64)),
     b: ((f64, f64, f64), (f64, f64, f64)),
-    [dx, dy, dz]: [&[f64]; 3],
-    [rax, ray, raz]: [&[f64]; 3],
-    [rbx, rby, rbz]: [&[f64]; 3],
-    rate: &mut [f64],
+    blocks: std::ops::Range<usize>,
+    [dx, dy, dz]: [&[[f64; LANES]]; 3],
+    [rax, ray, raz]: [&[[f64; LANES]]; 3],
+    [rbx, rby, rbz]: [&[[f64; LANES]]; 3],
+    rate: &mut [[f64; LANES]],
 ) {
     let ((va, wa), (vb, wb)) = (a, b);
-    let n = rate.len();
-    let (dx, dy, dz) = (&dx[..n], &dy[..n], &dz[..n]);
-    let (rax, ray, raz, rbx, rby, rbz) = (
-        &rax[..n],
-        &ray[..n],
-        &raz[..n],
-        &rbx[..n],
-        &rby[..n],
-        &rbz[..n],
-    );
-    for i in 0..n {
-        let ca = cross(wa, (rax[i], ray[i], raz[i]));
-        let cb = cross(wb, (rbx[i], rby[i], rbz[i]));
-        let ux = (vb.0 + cb.0) - (va.0 + ca.0);
-        let uy = (vb.1 + cb.1) - (va.1 + ca.1);
-        let uz = (vb.2 + cb.2) - (va.2 + ca.2);
-        rate[i] = dx[i] * ux + dy[i] * uy + dz[i] * uz;
+    for k in blocks {
+        let mut o = [0.0; LANES];
+        for l in 0..LANES {
+            let ca = cross(wa, (rax[k][l], ray[k][l], raz[k][l]));
+            let cb = cross(wb, (rbx[k][l], rby[k][l], rbz[k][l]));
+            let ux = (vb.0 + cb.0) - (va.0 + ca.0);
+            let uy = (vb.1 + cb.1) - (va.1 + ca.1);
+            let uz = (vb.2 + cb.2) - (va.2 + ca.2);
+            o[l] = dx[k][l] * ux + dy[k][l] * uy + dz[k][l] * uz;
+        }
+        rate[k] = o;
     }
 }
 
@@ -489,14 +486,22 @@ fn segment_rates(
 #[inline(always)]
 fn segments_velocity(m: &SimModel, d: &mut Data) {
     let pl = &m.paths;
+    let nb = pl.width() / LANES;
+    let (u, ra, rb) = (
+        blocks3(&d.seg_dir, nb),
+        blocks3(&d.seg_ra, nb),
+        blocks3(&d.seg_rb, nb),
+    );
+    let rate = blocks_mut(&mut d.seg_rate, nb);
     for (ba, bb, r) in &pl.groups {
         segment_rates(
             (tuple(&d.vel[*ba]), tuple(&d.omega[*ba])),
             (tuple(&d.vel[*bb]), tuple(&d.omega[*bb])),
-            rows(&d.seg_dir, r),
-            rows(&d.seg_ra, r),
-            rows(&d.seg_rb, r),
-            &mut d.seg_rate[r.clone()],
+            block_range(r),
+            u,
+            ra,
+            rb,
+            rate,
         );
     }
     d.mt_velocity.fill(0.0);
@@ -505,29 +510,21 @@ fn segments_velocity(m: &SimModel, d: &mut Data) {
     }
 }
 
-/// One body-pair group: the sums over its lanes of the tension's force
-/// `t u` and its moments `r_a x f`, `r_b x f` (lane by lane, in order;
-/// the group's length is a multiple of [`LANES`]).
+/// One body-pair group (its `blocks`): the sums over its lanes of the
+/// tension's force `t u` and its moments `r_a x f`, `r_b x f` (lane by
+/// lane, in order; the arrays the whole plan's in blocks of [`LANES`]).
 #[inline(always)]
 fn group_wrench(
-    t: &[f64],
-    [dx, dy, dz]: [&[f64]; 3],
-    [rax, ray, raz]: [&[f64]; 3],
-    [rbx, rby, rbz]: [&[f64]; 3],
+    blocks: std::ops::Range<usize>,
+    t: &[[f64; LANES]],
+    [dx, dy, dz]: [&[[f64; LANES]]; 3],
+    [rax, ray, raz]: [&[[f64; LANES]]; 3],
+    [rbx, rby, rbz]: [&[[f64; LANES]]; 3],
 ) -> [f64; 9] {
     // Per block of LANES: the nine channels of every lane as vectors
     // (independent lanes), then added to the sums lane by lane, in order.
-    let nb = t.len() / LANES;
-    let (t, dx, dy, dz) = (
-        blocks(t, nb),
-        blocks(dx, nb),
-        blocks(dy, nb),
-        blocks(dz, nb),
-    );
-    let (rax, ray, raz) = (blocks(rax, nb), blocks(ray, nb), blocks(raz, nb));
-    let (rbx, rby, rbz) = (blocks(rbx, nb), blocks(rby, nb), blocks(rbz, nb));
     let mut s = [-0.0; 9];
-    for k in 0..nb {
+    for k in blocks {
         let mut o = [[0.0; LANES]; 9];
         for l in 0..LANES {
             let f = (t[k][l] * dx[k][l], t[k][l] * dy[k][l], t[k][l] * dz[k][l]);
@@ -556,13 +553,15 @@ fn segments_force(m: &SimModel, d: &mut Data) {
     for &(lane, mi) in &pl.lanes {
         d.seg_tension[lane] = d.force[mi];
     }
+    let nb = pl.width() / LANES;
+    let t = blocks(&d.seg_tension, nb);
+    let (u, ra, rb) = (
+        blocks3(&d.seg_dir, nb),
+        blocks3(&d.seg_ra, nb),
+        blocks3(&d.seg_rb, nb),
+    );
     for (ba, bb, r) in &pl.groups {
-        let s = group_wrench(
-            &d.seg_tension[r.clone()],
-            rows(&d.seg_dir, r),
-            rows(&d.seg_ra, r),
-            rows(&d.seg_rb, r),
-        );
+        let s = group_wrench(block_range(r), t, u, ra, rb);
         let f = V3::new(s[0], s[1], s[2]);
         d.body_force[*ba] += f;
         d.body_moment[*ba] += V3::new(s[3], s[4], s[5]);
@@ -704,15 +703,49 @@ fn body_jacobian_fixed<const N: usize>(
             }
         }
     }
+    // Over the body's columns only, at a compile-time width for the
+    // HYOID's three-column vertebrae (outside, all three terms are zero).
     let mut jc = [V3::zeros(); N];
-    for k in 0..N {
-        let o = (jo[k] + pw[k].cross(r1)) + jw[k].cross(r2);
-        jo[k] = o;
-        jc[k] = o + jw[k].cross(rc);
+    let (lo, hi) = (b.cols.start, b.cols.end);
+    match hi.saturating_sub(lo) {
+        3 if hi <= N => origin_columns::<3>(
+            &mut jo[lo..hi],
+            &mut jc[lo..hi],
+            &pw[lo..hi],
+            &jw[lo..hi],
+            (r1, r2, rc),
+        ),
+        _ => origin_columns::<N>(&mut jo, &mut jc, &pw, &jw, (r1, r2, rc)),
     }
     d.jw[row..row + N].copy_from_slice(&jw);
     d.jo[row..row + N].copy_from_slice(&jo);
     d.jc[row..row + N].copy_from_slice(&jc);
+}
+
+/// The origin and mass-centre Jacobian columns of [`body_jacobian_fixed`]
+/// over `W` columns: `jo = (jo + pw x r1) + jw x r2`, `jc = jo + jw x rc`
+/// (`jo` holding the joint centre's translation columns on entry).
+#[inline(always)]
+fn origin_columns<const W: usize>(
+    jo: &mut [V3],
+    jc: &mut [V3],
+    pw: &[V3],
+    jw: &[V3],
+    (r1, r2, rc): (&V3, &V3, &V3),
+) {
+    let (Ok(jo), Ok(jc), Ok(pw), Ok(jw)) = (
+        <&mut [V3; W]>::try_from(jo),
+        <&mut [V3; W]>::try_from(jc),
+        <&[V3; W]>::try_from(pw),
+        <&[V3; W]>::try_from(jw),
+    ) else {
+        return;
+    };
+    for k in 0..W {
+        let o = (jo[k] + pw[k].cross(r1)) + jw[k].cross(r2);
+        jo[k] = o;
+        jc[k] = o + jw[k].cross(rc);
+    }
 }
 
 /// Joint axis rates and prescribed-only accelerations, one pass over the
@@ -751,11 +784,11 @@ pub fn fwd_velocity(m: &SimModel, d: &mut Data) {
         };
         let mut w = wp;
         let mut wd = wdp;
-        for k in 0..b.rot.len() {
-            let (rate, acc) = (d.axis_rate[bi * 3 + k], d.axis_acc[bi * 3 + k]);
-            let g = d.axes[bi * 3 + k];
-            let gw = g * rate;
-            wd += w.cross(&gw) + g * acc;
+        let ax = bi * 3..bi * 3 + 3;
+        let (rates, accs, axes) = (&d.axis_rate[ax.clone()], &d.axis_acc[ax.clone()], &d.axes[ax]);
+        for ((g, rate), acc) in axes.iter().zip(rates).zip(accs).take(b.rot.len()) {
+            let gw = g * *rate;
+            wd += w.cross(&gw) + g * *acc;
             w += gw;
         }
         // Joint centre F_o in ground, recovered from the child origin.
@@ -861,15 +894,27 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
     for (bi, b) in m.bodies.iter().enumerate() {
         let (f, mo) = (d.body_force[bi], d.body_moment[bi]);
         if fixed {
-            if !b.cols.is_empty() {
-                let row = bi * FIXED_NQ;
-                project_fixed::<FIXED_NQ>(
+            // Over the body's columns only (the others are zero), with a
+            // compile-time width for the HYOID's three-column vertebrae.
+            let (lo, hi) = (b.cols.start, b.cols.end);
+            let row = bi * FIXED_NQ;
+            let (ff, mm) = (tuple(&f), tuple(&mo));
+            match hi.saturating_sub(lo) {
+                0 => {}
+                3 => project_fixed::<3>(
+                    &mut d.tau_muscle[lo..],
+                    &d.jo[row + lo..],
+                    &d.jw[row + lo..],
+                    ff,
+                    mm,
+                ),
+                _ => project_fixed::<FIXED_NQ>(
                     &mut d.tau_muscle,
                     &d.jo[row..row + FIXED_NQ],
                     &d.jw[row..row + FIXED_NQ],
-                    tuple(&f),
-                    tuple(&mo),
-                );
+                    ff,
+                    mm,
+                ),
             }
             continue;
         }
@@ -887,12 +932,16 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
         if fixed {
             let w = tuple(&mw);
             for (body, sign) in [(bu.body2, 1.0), (bu.body1, -1.0)] {
-                if let Some(b) = body.filter(|&b| !m.bodies[b].cols.is_empty()) {
-                    let jw = &d.jw[b * FIXED_NQ..b * FIXED_NQ + FIXED_NQ];
-                    for (t, j) in d.tau_bushing[..FIXED_NQ].iter_mut().zip(jw) {
-                        // sign * x is exact, so this is `+= dot` / `-= dot`
-                        *t += sign * dot(tuple(j), w);
-                    }
+                let Some(b) = body else { continue };
+                // sign * x is exact, so this is `+= dot` / `-= dot`; over
+                // the body's columns (the others are zero), three-column
+                // vertebrae at a compile-time width
+                let (lo, hi) = (m.bodies[b].cols.start, m.bodies[b].cols.end);
+                let row = b * FIXED_NQ;
+                match hi.saturating_sub(lo) {
+                    0 => {}
+                    3 => bushing_columns::<3>(&mut d.tau_bushing[lo..], &d.jw[row + lo..], sign, w),
+                    _ => bushing_columns::<FIXED_NQ>(&mut d.tau_bushing, &d.jw[row..], sign, w),
                 }
             }
             continue;
@@ -915,8 +964,9 @@ pub fn fwd_actuation(m: &SimModel, d: &mut Data) {
 }
 }
 
-/// `tau[c] += jo[c] . f + jw[c] . m` over all `N` columns (the columns
-/// outside a body's range are zero and add zeros).
+/// `tau[c] += jo[c] . f + jw[c] . m` over the first `N` columns of the
+/// slices (a body's range, or all columns: those outside a body's range
+/// are zero and add zeros).
 #[inline(always)]
 fn project_fixed<const N: usize>(
     tau: &mut [f64],
@@ -928,6 +978,15 @@ fn project_fixed<const N: usize>(
     let (tau, jo, jw) = (&mut tau[..N], &jo[..N], &jw[..N]);
     for c in 0..N {
         tau[c] += dot(tuple(&jo[c]), f) + dot(tuple(&jw[c]), mo);
+    }
+}
+
+/// `tau[c] += sign * (jw[c] . w)` over the first `N` columns of the slices.
+#[inline(always)]
+fn bushing_columns<const N: usize>(tau: &mut [f64], jw: &[V3], sign: f64, w: (f64, f64, f64)) {
+    let (tau, jw) = (&mut tau[..N], &jw[..N]);
+    for c in 0..N {
+        tau[c] += sign * dot(tuple(&jw[c]), w);
     }
 }
 
@@ -966,10 +1025,17 @@ pub fn mass_and_bias(m: &SimModel, d: &mut Data) {
 crate::dispatch! {
 /// Compute `M` and `h` into `d.mass`, `d.bias` with gravity `g`.
 pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
-    let nq = d.q.len();
-    if nq == FIXED_NQ {
+    if d.q.len() == FIXED_NQ {
         return mass_and_bias_fixed::<FIXED_NQ>(m, d, g);
     }
+    mass_and_bias_general(m, d, g)
+}
+}
+
+/// [`mass_and_bias_with_gravity`] for any coordinate count, runtime sized.
+#[inline(always)]
+fn mass_and_bias_general(m: &SimModel, d: &mut Data, g: &V3) {
+    let nq = d.q.len();
     d.mass.fill(0.0);
     d.bias.fill(0.0);
     for (bi, b) in m.bodies.iter().enumerate() {
@@ -1007,7 +1073,6 @@ pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
         }
     }
 }
-}
 
 /// The coordinate count with compile-time-sized kernels (the HYOID
 /// models' six independent coordinates); other counts take the general
@@ -1015,8 +1080,13 @@ pub fn mass_and_bias_with_gravity(m: &SimModel, d: &mut Data, g: &V3) {
 const FIXED_NQ: usize = 6;
 
 /// [`mass_and_bias_with_gravity`] for `N` coordinates, compile-time sized
-/// (the loops unrolled, no bounds checks): every body over all `N` columns,
-/// the columns outside its range being zero.
+/// (the loops unrolled, no bounds checks). Each body adds its terms over
+/// its own column range only ([`SimBody::cols`]; the Jacobian columns
+/// outside it are zero and would add zeros), with a compile-time width
+/// for the common widths: the HYOID's six lower vertebrae move with three
+/// of the six coordinates, so their `J^T M J` terms are 3x3 (6 entries)
+/// instead of 6x6 (21). Every matrix entry gets the same terms in the same
+/// order as over all `N` columns: the result is bit-identical.
 #[inline(always)]
 fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
     let mut mass = [[0.0; N]; N];
@@ -1027,26 +1097,30 @@ fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
         }
         let r = d.rot[bi];
         let iw = r * b.inertia * r.transpose();
-        let (Ok(jw), Ok(jc)) = (
-            <&[V3; N]>::try_from(&d.jw[bi * N..bi * N + N]),
-            <&[V3; N]>::try_from(&d.jc[bi * N..bi * N + N]),
-        ) else {
-            unreachable!("N columns per body")
-        };
-        let mut tmp = [V3::zeros(); N];
-        for j in 0..N {
-            tmp[j] = iw * jw[j];
-        }
-        for i in 0..N {
-            for j in i..N {
-                mass[i][j] += b.mass * jc[i].dot(&jc[j]) + jw[i].dot(&tmp[j]);
-            }
-        }
         let f = (d.acom0[bi] - g) * b.mass;
         let wb = d.omega[bi];
         let n = iw * d.omegad0[bi] + wb.cross(&(iw * wb));
-        for i in 0..N {
-            bias[i] += jc[i].dot(&f) + jw[i].dot(&n);
+        let row = bi * N;
+        let (lo, hi) = (b.cols.start, b.cols.end.min(N));
+        let (jw, jc) = (&d.jw[row + lo..row + hi], &d.jc[row + lo..row + hi]);
+        let body = BodyTerms {
+            mass: b.mass,
+            iw: &iw,
+            f: &f,
+            n: &n,
+        };
+        match hi - lo {
+            1 => body.add::<1, N>(&mut mass, &mut bias, lo, jw, jc),
+            2 => body.add::<2, N>(&mut mass, &mut bias, lo, jw, jc),
+            3 => body.add::<3, N>(&mut mass, &mut bias, lo, jw, jc),
+            4 => body.add::<4, N>(&mut mass, &mut bias, lo, jw, jc),
+            _ => body.add::<N, N>(
+                &mut mass,
+                &mut bias,
+                0,
+                &d.jw[row..row + N],
+                &d.jc[row..row + N],
+            ),
         }
     }
     let out = &mut d.mass[..N * N];
@@ -1059,35 +1133,89 @@ fn mass_and_bias_fixed<const N: usize>(m: &SimModel, d: &mut Data, g: &V3) {
     d.bias[..N].copy_from_slice(&bias);
 }
 
+/// One body's share of the mass matrix and bias ([`mass_and_bias_fixed`]):
+/// mass, world inertia `I_w`, and the mass-centre force `m (a0_c - g)` and
+/// moment `I_w w0dot + w x I_w w` that the bias projects.
+struct BodyTerms<'a> {
+    mass: f64,
+    iw: &'a M3,
+    f: &'a V3,
+    n: &'a V3,
+}
+
+impl BodyTerms<'_> {
+    /// Add `m J_c^T J_c + J_w^T I_w J_w` into `mass[lo..lo + W][lo..lo + W]`
+    /// (upper triangle) and `J_c^T f + J_w^T n` into `bias[lo..lo + W]`,
+    /// with `jw`, `jc` the body's `W` columns from `lo` (`lo + W <= N`;
+    /// other widths add nothing).
+    #[inline(always)]
+    fn add<const W: usize, const N: usize>(
+        &self,
+        mass: &mut [[f64; N]; N],
+        bias: &mut [f64; N],
+        lo: usize,
+        jw: &[V3],
+        jc: &[V3],
+    ) {
+        let (Ok(jw), Ok(jc)) = (<&[V3; W]>::try_from(jw), <&[V3; W]>::try_from(jc)) else {
+            return;
+        };
+        let (Some(rows), Some(bias)) = (mass.get_mut(lo..lo + W), bias.get_mut(lo..lo + W)) else {
+            return;
+        };
+        let mut tmp = [V3::zeros(); W];
+        for j in 0..W {
+            tmp[j] = self.iw * jw[j];
+        }
+        for (i, row) in rows.iter_mut().enumerate() {
+            let row = &mut row[lo..lo + W];
+            for j in i..W {
+                row[j] += self.mass * jc[i].dot(&jc[j]) + jw[i].dot(&tmp[j]);
+            }
+        }
+        for i in 0..W {
+            bias[i] += jc[i].dot(self.f) + jw[i].dot(self.n);
+        }
+    }
+}
+
 /// In-place Cholesky factorisation `a = L L^T` into `l` (row-major, lower).
 pub fn cholesky(a: &[f64], l: &mut [f64], n: usize) -> bool {
     for i in 0..n {
-        for j in 0..=i {
-            let mut s = a[i * n + j];
+        // rows as slices (rows above `i` done, row `i` being written)
+        let (done, rest) = l.split_at_mut(i * n);
+        let li = &mut rest[..n];
+        let ai = &a[i * n..i * n + n];
+        for j in 0..i {
+            let lj = &done[j * n..j * n + n];
+            let mut s = ai[j];
             for k in 0..j {
-                s -= l[i * n + k] * l[j * n + k];
+                s -= li[k] * lj[k];
             }
-            if i == j {
-                if s <= 0.0 || !s.is_finite() {
-                    return false;
-                }
-                l[i * n + i] = s.sqrt();
-            } else {
-                l[i * n + j] = s / l[j * n + j];
-            }
+            li[j] = s / lj[j];
         }
+        let mut s = ai[i];
+        for k in 0..i {
+            s -= li[k] * li[k];
+        }
+        if s <= 0.0 || !s.is_finite() {
+            return false;
+        }
+        li[i] = s.sqrt();
     }
     true
 }
 
 /// Solve `L L^T x = b` in place.
 pub fn cholesky_solve(l: &[f64], b: &mut [f64], n: usize) {
+    let (l, b) = (&l[..n * n], &mut b[..n]);
     for i in 0..n {
+        let li = &l[i * n..i * n + n];
         let mut s = b[i];
         for k in 0..i {
-            s -= l[i * n + k] * b[k];
+            s -= li[k] * b[k];
         }
-        b[i] = s / l[i * n + i];
+        b[i] = s / li[i];
     }
     for i in (0..n).rev() {
         let mut s = b[i];
@@ -1192,4 +1320,47 @@ pub fn head_rel_t1(m: &SimModel, d: &Data) -> V3 {
 /// Quaternion of the head in ground.
 pub fn head_quaternion(m: &SimModel, d: &Data) -> [f64; 4] {
     quaternion(&d.rot[m.head])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The compile-time-sized mass matrix and bias (each body over its
+    /// own columns, at its compile-time width) are the runtime-sized
+    /// loops', bit for bit, at a general state.
+    #[test]
+    fn fixed_mass_matrix_and_bias_match_the_general_loops_bit_for_bit() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/hyoid-1.2.json");
+        let model = collic_model::Model::load(path.as_ref()).expect("models/hyoid-1.2.json");
+        let m = SimModel::new(&model).expect("compile");
+        assert_eq!(m.nq(), FIXED_NQ);
+        // the narrow path is taken: some bodies move with 3 of the 6 coordinates
+        assert!(m.bodies.iter().any(|b| b.cols.len() == 3));
+        let mut d = Data::new(&m);
+        for (i, q) in d.q.iter_mut().enumerate() {
+            *q = 0.1 * (i as f64 + 1.0).sin();
+        }
+        for (i, v) in d.qd.iter_mut().enumerate() {
+            *v = 0.7 * (2.0 * i as f64 + 0.3).cos();
+        }
+        for (i, v) in d.pd.iter_mut().enumerate() {
+            *v = 0.05 * (i as f64 + 0.5).sin();
+        }
+        for (i, v) in d.pdd.iter_mut().enumerate() {
+            *v = 2.0 * (i as f64 + 0.2).cos();
+        }
+        fwd_position(&m, &mut d);
+        fwd_velocity(&m, &mut d);
+        let g = V3::new(0.0, -9.80665, 0.0);
+        mass_and_bias_fixed::<FIXED_NQ>(&m, &mut d, &g);
+        let (mass, bias) = (d.mass.clone(), d.bias.clone());
+        assert!(mass.iter().all(|x| x.is_finite()) && mass[0] > 0.0);
+        d.mass.fill(f64::NAN);
+        d.bias.fill(f64::NAN);
+        mass_and_bias_general(&m, &mut d, &g);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&mass), bits(&d.mass), "{mass:?}\n{:?}", d.mass);
+        assert_eq!(bits(&bias), bits(&d.bias), "{bias:?}\n{:?}", d.bias);
+    }
 }
