@@ -7,9 +7,12 @@
 //! up to the first fine iterate (or the end of the first fine batch) at or
 //! below that cost.
 //!
-//! `cargo run --release -p collic-fit --example warm_start [controller] [--full-search]`
+//! `cargo run --release -p collic-fit --example warm_start [controller] [--full-search] [--subjects N]`
 //! (default `pd`; the synthetic subject of the DiL paper, 0.3 mm noise;
-//! `--full-search`: the warm points only seed the cold pipeline's swarm).
+//! `--full-search`: the warm points only seed the cold pipeline's swarm;
+//! `--subjects N`: instead, the first `N` subjects of the population
+//! benchmark (`collic_fit::calibrate::population::subjects`), one line
+//! each and a summary).
 
 use std::collections::BTreeMap;
 use std::sync::Mutex;
@@ -93,9 +96,85 @@ fn fit(
     (f, series)
 }
 
+/// The warm start of a second trace from the fit `f1` of the first.
+fn warm_from(f1: &Fit, full_search: bool) -> WarmStart {
+    let point: BTreeMap<String, f64> = f1
+        .fitted
+        .iter()
+        .map(|p| (p.name.clone(), p.value))
+        .collect();
+    let spread: BTreeMap<String, f64> = f1
+        .fitted
+        .iter()
+        .map(|p| (p.name.clone(), p.std_error.unwrap_or(0.02 * (p.hi - p.lo))))
+        .collect();
+    WarmStart {
+        points: vec![point],
+        spread,
+        samples: 5,
+        full_search,
+    }
+}
+
+/// Cold vs warm over the first `n` population subjects.
+fn population(models: &Models, controller: &str, n: usize, full_search: bool) {
+    let kind = controller.parse().expect("controller");
+    let subjects = collic_fit::calibrate::population::subjects(kind, n.saturating_sub(1));
+    println!("subject  cold sims  warm sims  ratio  cold cost     warm cost     warm/cold cost");
+    let mut ratios = vec![];
+    let mut worst_cost = 1.0f64;
+    for (i, s) in subjects.iter().enumerate() {
+        let truth: BTreeMap<String, f64> = s.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+        let first = trace(models, controller, &truth, 1);
+        let second = trace(models, controller, &truth, 2);
+        let (f1, _) = fit(models, controller, &first, None);
+        let (cold, _) = fit(models, controller, &second, None);
+        let (warm, _) = fit(
+            models,
+            controller,
+            &second,
+            Some(warm_from(&f1, full_search)),
+        );
+        let r = cold.evaluations.total as f64 / warm.evaluations.total as f64;
+        ratios.push(r);
+        worst_cost = worst_cost.max(warm.cost / cold.cost);
+        println!(
+            "{i:7}  {:9}  {:9}  {r:5.2}  {:.6e}  {:.6e}  {:.6}",
+            cold.evaluations.total,
+            warm.evaluations.total,
+            cold.cost,
+            warm.cost,
+            warm.cost / cold.cost
+        );
+    }
+    ratios.sort_by(f64::total_cmp);
+    let mean = ratios.iter().sum::<f64>() / ratios.len().max(1) as f64;
+    println!(
+        "{} subjects: simulations cold / warm mean {mean:.2}x, min {:.2}x, max {:.2}x; \
+         worst warm / cold final cost {worst_cost:.6}",
+        ratios.len(),
+        ratios.first().copied().unwrap_or(f64::NAN),
+        ratios.last().copied().unwrap_or(f64::NAN),
+    );
+}
+
 fn main() {
-    let controller = std::env::args().nth(1).unwrap_or_else(|| "pd".into());
+    let controller = std::env::args()
+        .nth(1)
+        .filter(|a| !a.starts_with("--"))
+        .unwrap_or_else(|| "pd".into());
     let models = Models::new(ModelLibrary::bundled());
+    let args: Vec<String> = std::env::args().collect();
+    let full_search = args.iter().any(|a| a == "--full-search");
+    if let Some(n) = args
+        .iter()
+        .position(|a| a == "--subjects")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse::<usize>().ok())
+    {
+        population(&models, &controller, n, full_search);
+        return;
+    }
     let truth: BTreeMap<String, f64> = match controller.as_str() {
         "reflex" => [
             ("stim_max", 0.0896),
@@ -111,24 +190,12 @@ fn main() {
     let second = trace(&models, &controller, &truth, 2);
     let (f1, _) = fit(&models, &controller, &first, None);
     let (cold, cold_series) = fit(&models, &controller, &second, None);
-    let point: BTreeMap<String, f64> = f1
-        .fitted
-        .iter()
-        .map(|p| (p.name.clone(), p.value))
-        .collect();
-    let spread: BTreeMap<String, f64> = f1
-        .fitted
-        .iter()
-        .map(|p| (p.name.clone(), p.std_error.unwrap_or(0.02 * (p.hi - p.lo))))
-        .collect();
-    let full_search = std::env::args().any(|a| a == "--full-search");
-    let warm_start = WarmStart {
-        points: vec![point],
-        spread,
-        samples: 5,
-        full_search,
-    };
-    let (warm, series) = fit(&models, &controller, &second, Some(warm_start));
+    let (warm, series) = fit(
+        &models,
+        &controller,
+        &second,
+        Some(warm_from(&f1, full_search)),
+    );
     println!(
         "controller {controller}; first trace fitted cold: cost {:.6e}, {} simulations",
         f1.cost, f1.evaluations.total

@@ -31,8 +31,19 @@
 //! the iteration each running search was in when the process died done
 //! twice. (The divergence count of searches that were running is only
 //! known from the batch's start: a diverged simulation in them before the
-//! kill is not counted.) The other local methods (the reflex's simplex,
-//! the rating objectives' BFGS) resume from `swarm_done`.
+//! kill is not counted.)
+//!
+//! The other local methods (the reflex's multi-start simplex searches,
+//! its exact-law simplex and Gauss-Newton polish; the rating objectives'
+//! BFGS searches and output space mapping) and the finite-difference
+//! Hessian after them keep a [`Journal`]: every simulation (evaluator,
+//! point, outcome) is recorded and a [`Stage::Journal`] checkpoint is
+//! written every [`JOURNAL_EVERY`] simulations and at every stage change.
+//! These stages are deterministic given the swarm's result too, so a
+//! resumed run repeats them and takes each recorded simulation from the
+//! journal instead of running it: the same result bit for bit, the same
+//! counts, and at most [`JOURNAL_EVERY`] simulations (plus the parallel
+//! batch that was running) done twice.
 //!
 //! Every stage of a resumed fit says so in its [`StageReport`]
 //! (`resumed_from`: the checkpoint's simulations; a stage done entirely
@@ -53,6 +64,7 @@ use argmin::core::{Executor, State};
 use serde::{Deserialize, Serialize};
 
 use crate::fit_error::FitError;
+use crate::objective::Signals;
 use crate::optim::{
     lean_state, BatchCost, Bounds, Lm, LmCheckpoint, LmResult, LmState, Oracle, Progress,
     ProgressFn, PsoOptions, PsoResult, Stop, Swarm, SwarmState,
@@ -88,6 +100,20 @@ pub enum Stage {
         /// The local stages so far.
         local: LocalProgress,
     },
+    /// Inside the local stages of the other methods (the reflex's simplex
+    /// and Gauss-Newton polish, the rating objectives' BFGS and output
+    /// space mapping, the uncertainty's finite-difference Hessian): the
+    /// swarm's result and every simulation since, in order ([`Entry`]).
+    Journal {
+        /// The swarm's result (unit-cube coordinates).
+        result: PsoResult,
+        /// Search-step (evaluations, diverged) at the swarm's end.
+        swarm: (usize, usize),
+        /// The local stage running when it was written.
+        stage: String,
+        /// The simulations of the local stages.
+        entries: Vec<Entry>,
+    },
 }
 
 impl Stage {
@@ -97,8 +123,47 @@ impl Stage {
             Stage::Swarm { .. } => "swarm",
             Stage::SwarmDone { .. } => "swarm_done",
             Stage::Local { .. } => "local",
+            Stage::Journal { .. } => "journal",
         }
     }
+}
+
+/// What one journalled simulation gave (see [`Journal`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// A cost.
+    Cost(f64),
+    /// A residual vector.
+    Residuals(Vec<f64>),
+    /// Simulated signals (`None`: the run failed).
+    Signals(Option<Signals>),
+}
+
+impl Outcome {
+    /// 0: cost, 1: residuals, 2: signals (part of the journal's key: the
+    /// same point may be asked for a cost and for residuals).
+    pub fn kind(&self) -> u8 {
+        match self {
+            Outcome::Cost(_) => 0,
+            Outcome::Residuals(_) => 1,
+            Outcome::Signals(_) => 2,
+        }
+    }
+}
+
+/// One simulation of the local stages (a [`Stage::Journal`] entry).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Entry {
+    /// Which evaluator asked (search step, fine step, a space-mapping
+    /// pass's corrected model, ...): [`Journal`] sources.
+    pub source: u32,
+    /// The point (bounds-projected parameters).
+    pub x: Vec<f64>,
+    /// The simulation diverged (the outcome is the penalty).
+    pub diverged: bool,
+    /// What it gave.
+    pub outcome: Outcome,
 }
 
 /// One search of a batch of parallel Levenberg–Marquardt searches.
@@ -239,6 +304,7 @@ impl Checkpoint {
     pub fn total_evaluations(&self) -> usize {
         match &self.stage {
             Stage::Local { local, .. } => self.evaluations + local.fine_evaluations,
+            Stage::Journal { swarm, entries, .. } => swarm.0 + entries.len(),
             _ => self.evaluations,
         }
     }
@@ -391,6 +457,13 @@ pub(crate) fn swarm_stage(
                 result,
                 evaluations: local.swarm_evaluations,
                 restored: SwarmRestored::Whole(Some(local)),
+            })
+        }
+        Some((_, Stage::Journal { result, swarm, .. })) => {
+            return Ok(SwarmOutcome {
+                result,
+                evaluations: swarm.0,
+                restored: SwarmRestored::Whole(None),
             })
         }
         Some((_, Stage::Swarm { solver, state })) => Some((solver, state)),
@@ -715,6 +788,200 @@ impl LocalCheckpoints {
         };
         if let Ok(bytes) = c.to_bytes() {
             sink.save(&stage, search.0 + fine.0, &bytes);
+        }
+    }
+}
+
+/// Simulations between two [`Stage::Journal`] checkpoints (and at every
+/// stage change): a killed attempt loses at most this many, plus the
+/// parallel batch that was running.
+pub const JOURNAL_EVERY: usize = 4;
+
+/// Journal source of the search-step evaluator.
+pub(crate) const SOURCE_SEARCH: u32 = 0;
+/// Journal source of the fine-step evaluator.
+pub(crate) const SOURCE_FINE: u32 = 1;
+/// Journal source of pass `i`'s corrected search-step model of the output
+/// space mapping: `SOURCE_MAPPED + i`.
+pub(crate) const SOURCE_MAPPED: u32 = 100;
+/// Journal source of the signals at pass `i`'s anchor of the output space
+/// mapping: `SOURCE_ANCHOR + 2 i` (fine step), `+ 1` (search step).
+pub(crate) const SOURCE_ANCHOR: u32 = 200;
+
+/// The journal of the local stages that are not Levenberg–Marquardt
+/// batches (see the module docs): every simulation they run is recorded
+/// (point, outcome) and written as a [`Stage::Journal`] checkpoint every
+/// [`JOURNAL_EVERY`] simulations and at every stage change. These stages
+/// are deterministic given the swarm's result, so a resumed run repeats
+/// them and takes every simulation the journal holds from it instead of
+/// simulating: the same result, bit for bit, and the same counts (a
+/// replayed simulation counts as the simulation the earlier attempt ran).
+pub(crate) struct Journal {
+    sink: Option<Arc<dyn CheckpointSink>>,
+    fingerprint: String,
+    swarm: PsoResult,
+    swarm_counts: (usize, usize),
+    inner: Mutex<JournalLog>,
+    replay: std::collections::HashMap<(u32, u8, Vec<u64>), (bool, Outcome)>,
+    hits: AtomicUsize,
+    resumed_at: Option<usize>,
+}
+
+struct JournalLog {
+    entries: Vec<Entry>,
+    stage: String,
+    written: usize,
+}
+
+impl Journal {
+    /// For a run whose swarm gave `swarm` (unit-cube coordinates) with
+    /// the search-step counts `swarm_counts`; `resume`: the entries of a
+    /// [`Stage::Journal`] checkpoint and its simulations.
+    pub(crate) fn new(
+        sink: Option<Arc<dyn CheckpointSink>>,
+        fingerprint: &str,
+        swarm: PsoResult,
+        swarm_counts: (usize, usize),
+        resume: Option<(Vec<Entry>, usize)>,
+    ) -> Arc<Journal> {
+        let resumed_at = resume.as_ref().map(|r| r.1);
+        let entries = resume.map(|r| r.0).unwrap_or_default();
+        let replay = entries
+            .iter()
+            .map(|e| {
+                (
+                    (
+                        e.source,
+                        e.outcome.kind(),
+                        e.x.iter().map(|v| v.to_bits()).collect(),
+                    ),
+                    (e.diverged, e.outcome.clone()),
+                )
+            })
+            .collect();
+        Arc::new(Journal {
+            sink,
+            fingerprint: fingerprint.to_string(),
+            swarm,
+            swarm_counts,
+            inner: Mutex::new(JournalLog {
+                written: entries.len(),
+                entries,
+                stage: "local".into(),
+            }),
+            replay,
+            hits: AtomicUsize::new(0),
+            resumed_at,
+        })
+    }
+
+    /// The resumed checkpoint's simulations (all stages), when resumed.
+    pub(crate) fn resumed_at(&self) -> Option<usize> {
+        self.resumed_at
+    }
+
+    /// Simulations taken from the resumed checkpoint so far.
+    pub(crate) fn hits(&self) -> usize {
+        self.hits.load(Ordering::SeqCst)
+    }
+
+    /// Simulations in the journal (the resumed checkpoint's and this
+    /// run's).
+    pub(crate) fn recorded(&self) -> usize {
+        self.inner.lock().map(|l| l.entries.len()).unwrap_or(0)
+    }
+
+    /// What the resumed checkpoint recorded for `x` from `source` as an
+    /// outcome of `kind` ([`Outcome::kind`]): (diverged, outcome), counted
+    /// as a hit.
+    pub(crate) fn lookup(&self, source: u32, kind: u8, x: &[f64]) -> Option<(bool, Outcome)> {
+        if self.replay.is_empty() {
+            return None;
+        }
+        let key = (
+            source,
+            kind,
+            x.iter().map(|v| v.to_bits()).collect::<Vec<u64>>(),
+        );
+        let got = self.replay.get(&key).cloned();
+        if got.is_some() {
+            self.hits.fetch_add(1, Ordering::SeqCst);
+        }
+        got
+    }
+
+    /// Records a simulation; writes a checkpoint every [`JOURNAL_EVERY`].
+    pub(crate) fn record(&self, source: u32, x: &[f64], diverged: bool, outcome: Outcome) {
+        let Ok(mut log) = self.inner.lock() else {
+            return;
+        };
+        log.entries.push(Entry {
+            source,
+            x: x.to_vec(),
+            diverged,
+            outcome,
+        });
+        if log.entries.len() >= log.written + JOURNAL_EVERY {
+            self.write(&mut log);
+        }
+    }
+
+    /// Signals at `x` from `source` (the anchors of the output space
+    /// mapping): from the resumed checkpoint, or `run` and recorded.
+    pub(crate) fn signals(
+        &self,
+        source: u32,
+        x: &[f64],
+        run: impl FnOnce() -> Result<Signals, FitError>,
+    ) -> Result<Signals, FitError> {
+        if let Some((_, Outcome::Signals(s))) = self.lookup(source, 2, x) {
+            return s.ok_or_else(|| {
+                FitError::Optimiser("the simulation failed (as recorded in the checkpoint)".into())
+            });
+        }
+        let r = run();
+        self.record(
+            source,
+            x,
+            r.is_err(),
+            Outcome::Signals(r.as_ref().ok().cloned()),
+        );
+        r
+    }
+
+    /// The stage `name` starts: what the last one recorded is written.
+    pub(crate) fn stage(&self, name: &str) {
+        let Ok(mut log) = self.inner.lock() else {
+            return;
+        };
+        if log.entries.len() > log.written {
+            self.write(&mut log);
+        }
+        log.stage = name.to_string();
+    }
+
+    /// Writes the checkpoint (the log's lock held: written in order).
+    fn write(&self, log: &mut JournalLog) {
+        log.written = log.entries.len();
+        let Some(sink) = &self.sink else {
+            return;
+        };
+        let diverged = log.entries.iter().filter(|e| e.diverged).count();
+        let c = Checkpoint {
+            schema: CHECKPOINT_SCHEMA.into(),
+            fingerprint: self.fingerprint.clone(),
+            stage: Stage::Journal {
+                result: self.swarm.clone(),
+                swarm: self.swarm_counts,
+                stage: log.stage.clone(),
+                entries: log.entries.clone(),
+            },
+            evaluations: self.swarm_counts.0 + log.entries.len(),
+            diverged: self.swarm_counts.1 + diverged,
+            generation: 0,
+        };
+        if let Ok(bytes) = c.to_bytes() {
+            sink.save(&log.stage, c.evaluations, &bytes);
         }
     }
 }

@@ -299,3 +299,140 @@ fn resumed_inside_the_local_stages_equals_the_uninterrupted_fit() {
         );
     }
 }
+
+/// Kills inside the journalled local stages (the reflex's simplex and
+/// Gauss-Newton polish, the rating objective's BFGS and space mapping, the
+/// finite-difference Hessian): every resumed fit equals the uninterrupted
+/// one bit for bit with the same counts, the restarted attempt simulates
+/// exactly what the uninterrupted run simulated after the checkpoint, and
+/// at most `JOURNAL_EVERY` simulations (plus the parallel batch that was
+/// running) are lost.
+fn journal_resumes(request: serde_json::Value, expect: &[&str]) {
+    let (problem, opts) = make_problem_with(7, request);
+    let sink = Arc::new(Mem::default());
+    let full = calibrate_checkpointed(
+        &problem,
+        &opts,
+        None,
+        None,
+        Some(&Checkpointing {
+            resume: None,
+            sink: Some(sink.clone()),
+        }),
+    )
+    .expect("fit");
+    let saved = sink.0.lock().expect("lock").clone();
+    let names: Vec<&str> = saved.iter().map(|s| s.0.as_str()).collect();
+    for stage in expect {
+        assert!(
+            names.contains(stage),
+            "journal checkpoints inside {stage}: {names:?}"
+        );
+    }
+    for w in saved.windows(2) {
+        assert!(w[1].1 >= w[0].1, "{} then {}", w[0].1, w[1].1);
+    }
+    let journal: Vec<usize> = (0..saved.len())
+        .filter(|&i| {
+            Checkpoint::from_bytes(&saved[i].2)
+                .map(|c| c.stage.name() == "journal")
+                .unwrap_or(false)
+        })
+        .collect();
+    assert!(journal.len() >= 3, "{names:?}");
+    // consecutive journal checkpoints of one stage are JOURNAL_EVERY apart
+    for w in journal.windows(2) {
+        let (a, b) = (&saved[w[0]], &saved[w[1]]);
+        if a.0 == b.0 {
+            assert!(
+                b.1 - a.1 <= collic_fit::checkpoint::JOURNAL_EVERY + 8,
+                "{a:?} -> {b:?}"
+            );
+        }
+    }
+    let mut picks: Vec<usize> = vec![];
+    for stage in expect {
+        let idx: Vec<usize> = journal
+            .iter()
+            .copied()
+            .filter(|&i| saved[i].0 == *stage)
+            .collect();
+        if let Some(&i) = idx.get(idx.len() / 2) {
+            picks.push(i);
+        }
+    }
+    picks.push(*journal.last().expect("a journal checkpoint"));
+    for k in picks {
+        let ck = Checkpoint::from_bytes(&saved[k].2).expect("decode");
+        assert_eq!(ck.total_evaluations(), saved[k].1);
+        let resumed = calibrate_checkpointed(
+            &problem,
+            &opts,
+            None,
+            None,
+            Some(&Checkpointing {
+                resume: Some(ck.clone()),
+                sink: None,
+            }),
+        )
+        .expect("resumed fit");
+        assert_eq!(resumed.parameters, full.parameters, "from {}", saved[k].0);
+        assert_eq!(resumed.cost.to_bits(), full.cost.to_bits(), "same cost");
+        assert_eq!(resumed.evaluations, full.evaluations, "same counts");
+        assert_eq!(resumed.quality, full.quality, "same verdict");
+        assert_eq!(resumed.stages[0].reason, StopReason::ResumedFrom);
+        let at = ck.total_evaluations();
+        assert!(
+            resumed.stages[1..]
+                .iter()
+                .any(|s| s.resumed_from == Some(at)),
+            "{:?}",
+            resumed.stages
+        );
+        let killed_at = saved.get(k + 1).map(|s| s.1).unwrap_or(saved[k].1);
+        let after = resumed.evaluations.total - at;
+        let total = killed_at + after;
+        println!(
+            "{}: checkpoint at {at}, killed at {killed_at}, {after} after the restart; \
+             {total} in all vs {} uninterrupted",
+            saved[k].0, full.evaluations.total
+        );
+        assert!(
+            total <= full.evaluations.total + collic_fit::checkpoint::JOURNAL_EVERY + 8,
+            "{total} simulations vs {} uninterrupted",
+            full.evaluations.total
+        );
+    }
+}
+
+#[test]
+fn reflex_fit_resumes_inside_its_simplex_and_polish() {
+    journal_resumes(
+        serde_json::json!({
+            "controller": "reflex",
+            "scenario": "dil-braking",
+            "seed": 7,
+            "window": {"start_s": 1.0, "end_s": 1.4},
+            "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
+            "trace": {"name": "t.csv"},
+        }),
+        &["multi_start", "fine", "uncertainty"],
+    );
+}
+
+#[test]
+fn rating_objective_fit_resumes_inside_its_bfgs_and_space_mapping() {
+    journal_resumes(
+        serde_json::json!({
+            "controller": "pd",
+            "scenario": "dil-braking",
+            "objective": "iso18571",
+            "free": ["k_p", "k_d"],
+            "seed": 7,
+            "window": {"start_s": 1.0, "end_s": 1.4},
+            "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 4},
+            "trace": {"name": "t.csv"},
+        }),
+        &["multi_start", "space_mapping", "fine", "uncertainty"],
+    );
+}

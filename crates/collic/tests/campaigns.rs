@@ -10,60 +10,25 @@
 //! Needs the PostgreSQL of `COLLIC_TEST_POSTGRES_URL` (default
 //! 127.0.0.1:5432); `COLLIC_SKIP_POSTGRES=1` skips.
 
-use std::io::{BufRead, BufReader, Cursor, Read, Write};
-use std::net::TcpStream;
+mod support;
+
+use std::io::{Cursor, Write};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{ParameterSetFilter, Store};
 use serde_json::{json, Value};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+use support::{addr_of, http, root, wait_final, Proc};
 
 fn get(addr: &str, path: &str) -> (u16, Value) {
-    let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(30))).ok();
-    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
-    s.write_all(req.as_bytes()).expect("write");
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).expect("read");
-    let status = resp
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = resp.split_once("\r\n\r\n").map(|x| x.1).unwrap_or("");
-    (status, serde_json::from_str(body).unwrap_or(Value::Null))
+    http(addr, "GET", path, "")
 }
 
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
+/// `collic ARGS` on `db` with 3 s leases.
 fn spawn(args: &[&str], db: &str) -> (Proc, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
-        .current_dir(root())
-        .args(args)
-        .args(["--db", db, "--lease-secs", "3"])
-        .env_remove("COLLIC_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn collic");
-    let stdout = child.stdout.take().expect("stdout");
-    let mut lines = BufReader::new(stdout).lines();
-    let first = lines.next().expect("a line").expect("read line");
-    std::thread::spawn(move || for _ in lines {});
-    (Proc(child), first)
+    support::spawn(args, db, "3")
 }
 
 /// A synthetic PD trace of the braking scenario.
@@ -319,39 +284,11 @@ fn scenario(rt: &tokio::runtime::Runtime, url: &str) {
 
 /// Sends a JSON request; returns the status and the JSON body.
 fn send_json(addr: &str, method: &str, path: &str, body: &Value) -> (u16, Value) {
-    let body = body.to_string();
-    let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(60))).ok();
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).expect("write");
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).expect("read");
-    let status = resp
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = resp.split_once("\r\n\r\n").map(|x| x.1).unwrap_or("");
-    (status, serde_json::from_str(body).unwrap_or(Value::Null))
+    http(addr, method, path, &body.to_string())
 }
 
 fn wait_job(addr: &str, id: &str) -> Value {
-    let t0 = Instant::now();
-    loop {
-        let (code, v) = get(addr, &format!("/calibrations/{id}"));
-        assert_eq!(code, 200, "{v}");
-        if matches!(
-            v["status"].as_str(),
-            Some("succeeded" | "failed" | "cancelled")
-        ) {
-            return v;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(300), "job {id}: {v}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_final(addr, id, Duration::from_secs(300))
 }
 
 /// The problem's field errors (`errors[].field`).
@@ -367,13 +304,7 @@ fn fields(v: &Value) -> Vec<String> {
 fn serve_sqlite(dir: &std::path::Path) -> (Proc, String) {
     let db = dir.join("c.db").to_string_lossy().to_string();
     let (p, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], &db);
-    let addr = line
-        .trim()
-        .rsplit("http://")
-        .next()
-        .expect("addr")
-        .to_string();
-    (p, addr)
+    (p, addr_of(&line))
 }
 
 /// Issue 16 item 3 through `collic serve` and the real FitRunner (SQLite):

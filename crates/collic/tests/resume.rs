@@ -8,74 +8,22 @@
 //! `COLLIC_SKIP_POSTGRES=1` skips): `collic serve --workers 0` plus two
 //! `collic worker`s; the one running the job is killed, the other resumes it.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+mod support;
+
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{JobStatus, Store};
 use serde_json::{json, Value};
+use support::{addr_of, http, root, wait_final, Proc};
 
 const SWARM: u64 = 6;
 const GENERATIONS: u64 = 20;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, Value) {
-    let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(30))).ok();
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).expect("write");
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).expect("read");
-    let status = resp
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = resp.split_once("\r\n\r\n").map(|x| x.1).unwrap_or("");
-    (status, serde_json::from_str(body).unwrap_or(Value::Null))
-}
-
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
+/// `collic ARGS` on `db` with 2 s leases.
 fn spawn(args: &[&str], db: &str) -> (Proc, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
-        .current_dir(root())
-        .args(args)
-        .args(["--db", db, "--lease-secs", "2"])
-        .env_remove("COLLIC_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn collic");
-    let stdout = child.stdout.take().expect("stdout");
-    let mut lines = BufReader::new(stdout).lines();
-    let first = lines.next().expect("a line").expect("read line");
-    std::thread::spawn(move || for _ in lines {});
-    (Proc(child), first)
-}
-
-fn addr_of(line: &str) -> String {
-    line.trim()
-        .rsplit("http://")
-        .next()
-        .expect("addr")
-        .to_string()
+    support::spawn(args, db, "2")
 }
 
 fn trace() -> String {
@@ -102,22 +50,6 @@ fn job(subject: &str, trace: &str) -> String {
         "trace": {"format": "csv", "content": trace}
     })
     .to_string()
-}
-
-fn wait_final(addr: &str, id: &str, timeout: Duration) -> Value {
-    let t0 = Instant::now();
-    loop {
-        let (code, v) = http(addr, "GET", &format!("/calibrations/{id}"), "");
-        assert_eq!(code, 200, "{v}");
-        if matches!(
-            v["status"].as_str(),
-            Some("succeeded" | "failed" | "cancelled")
-        ) {
-            return v;
-        }
-        assert!(t0.elapsed() < timeout, "job {id} did not end: {v}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 /// Waits until the job is at >= 60 % of the swarm evaluations the
@@ -291,14 +223,14 @@ fn killed_worker_resumes_from_checkpoint_on_postgres_with_two_workers() {
     }
 }
 
-/// Waits until the job's stored checkpoint is inside a multi-start
-/// Levenberg–Marquardt stage (`multi_start` or the `restart` round), past
-/// half of the local simulations the reference job needed.
+/// Waits until the job's stored checkpoint is inside one of `stages`,
+/// past half of the simulations the reference job needed after its swarm.
 fn wait_local(
     rt: &tokio::runtime::Runtime,
     store: &Store,
     id: &str,
     reference: &Value,
+    stages: &[&str],
 ) -> collic_store::Checkpoint {
     let ev = &reference["result"]["provenance"]["evaluations"];
     let pso = ev["pso"].as_i64().expect("pso");
@@ -309,8 +241,7 @@ fn wait_local(
             if std::env::var("DEBUG_CK").is_ok() {
                 println!("{} {}", c.stage, c.evaluations);
             }
-            let local = c.stage == "multi_start" || c.stage == "restart";
-            if local && 2 * (c.evaluations - pso) >= total - pso {
+            if stages.contains(&c.stage.as_str()) && 2 * (c.evaluations - pso) >= total - pso {
                 return c;
             }
         }
@@ -324,24 +255,46 @@ fn wait_local(
     }
 }
 
-/// SIGKILL inside a multi-start Levenberg–Marquardt stage (SQLite): the
-/// restarted worker resumes from that stage's checkpoint (finished
-/// searches kept, running ones from their last iteration) and ends with
-/// the uninterrupted job's result; the restarted attempt runs exactly the
-/// simulations the uninterrupted job ran after that checkpoint; the swarm
-/// says it was resumed.
-#[test]
-fn killed_inside_the_local_stage_resumes_from_its_checkpoint_on_sqlite() {
+/// Where a kill-inside-the-local-stages test runs.
+enum Deployment<'a> {
+    /// One `collic serve --workers 1` on this SQLite file, killed and
+    /// started again.
+    Sqlite(&'a str),
+    /// `collic serve --workers 0` and two `collic worker`s on this
+    /// PostgreSQL database; the worker holding the job's lease is killed,
+    /// the other resumes the job.
+    Postgres(&'a str),
+}
+
+/// SIGKILL inside a local stage (`wait_for`: the checkpoint stages it may
+/// be killed in): the resumed attempt continues from that stage's
+/// checkpoint and ends with the uninterrupted job's result; the restarted
+/// attempt runs exactly the simulations the uninterrupted job ran after
+/// that checkpoint; the swarm and the continued stage say they were
+/// resumed.
+fn kill_inside_local_stage(
+    deployment: Deployment<'_>,
+    body: &dyn Fn(&str) -> String,
+    wait_for: &[&str],
+) {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .expect("runtime");
-    let dir = tempfile::tempdir().expect("tempdir");
-    let db = dir.path().join("c.db").to_string_lossy().to_string();
-    let t = trace();
-    let (mut server, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], &db);
-    let addr = addr_of(&line);
-    let (code, r) = http(&addr, "POST", "/calibrations", &job("ref", &t));
+    let db = match deployment {
+        Deployment::Sqlite(d) | Deployment::Postgres(d) => d,
+    };
+    let (api, line) = match deployment {
+        Deployment::Sqlite(_) => spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], db),
+        Deployment::Postgres(_) => spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "0"], db),
+    };
+    let mut addr = addr_of(&line);
+    let mut api = Some(api);
+    let mut workers = vec![];
+    if let Deployment::Postgres(_) = deployment {
+        workers.push(spawn(&["worker", "--workers", "1"], db).0);
+    }
+    let (code, r) = http(&addr, "POST", "/calibrations", &body("ref"));
     assert_eq!(code, 202, "{r}");
     let reference = wait_final(
         &addr,
@@ -349,26 +302,51 @@ fn killed_inside_the_local_stage_resumes_from_its_checkpoint_on_sqlite() {
         Duration::from_secs(180),
     );
     assert_eq!(reference["status"], "succeeded", "{reference}");
-    let (code, r) = http(&addr, "POST", "/calibrations", &job("victim", &t));
+    let (code, r) = http(&addr, "POST", "/calibrations", &body("victim"));
     assert_eq!(code, 202, "{r}");
     let id = r["id"].as_str().expect("id").to_string();
-    let store = rt.block_on(Store::connect(&db)).expect("store");
-    let seen = wait_local(&rt, &store, &id, &reference);
-    server.0.kill().expect("kill -9");
-    server.0.wait().expect("reap");
+    let store = rt.block_on(Store::connect(db)).expect("store");
+    let seen = wait_local(&rt, &store, &id, &reference, wait_for);
+    match deployment {
+        Deployment::Sqlite(_) => {
+            let mut s = api.take().expect("server");
+            s.0.kill().expect("kill -9");
+            s.0.wait().expect("reap");
+        }
+        Deployment::Postgres(_) => {
+            let running = rt.block_on(store.job(&id)).expect("job");
+            let pid = workers[0].0.id();
+            assert!(
+                running
+                    .lease_owner
+                    .as_deref()
+                    .is_some_and(|o| o.split(':').nth(1) == Some(&pid.to_string())),
+                "{running:?}"
+            );
+            workers.push(spawn(&["worker", "--workers", "1"], db).0);
+            workers[0].0.kill().expect("kill -9");
+            workers[0].0.wait().expect("reap");
+        }
+    }
     let ck = rt
         .block_on(store.checkpoint(&id))
         .expect("checkpoint")
         .expect("a checkpoint was stored");
     assert!(ck.evaluations >= seen.evaluations);
     assert!(
-        ["multi_start", "fine", "restart"].contains(&ck.stage.as_str()),
+        wait_for.contains(&ck.stage.as_str()) || ck.stage == "fine" || ck.stage == "uncertainty",
         "{}",
         ck.stage
     );
     rt.block_on(store.close());
-    let (_server, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], &db);
-    let addr = addr_of(&line);
+    let _restarted = match deployment {
+        Deployment::Sqlite(_) => {
+            let (s, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "1"], db);
+            addr = addr_of(&line);
+            Some(s)
+        }
+        Deployment::Postgres(_) => None,
+    };
     let resumed = wait_final(&addr, &id, Duration::from_secs(180));
     assert_eq!(resumed["status"], "succeeded", "{resumed}");
     assert_eq!(resumed["attempts"], 2, "{resumed}");
@@ -401,8 +379,74 @@ fn killed_inside_the_local_stage_resumes_from_its_checkpoint_on_sqlite() {
     assert!(
         stages
             .iter()
-            .any(|s| s["stage"] == "multi_start"
-                && s["resumed_from"].as_i64() == Some(ck.evaluations)),
+            .skip(1)
+            .any(|s| s["resumed_from"].as_i64() == Some(ck.evaluations)),
         "{stages:?}"
     );
+    drop(api);
+}
+
+/// The Levenberg–Marquardt multi-start or restart stage, SQLite.
+#[test]
+fn killed_inside_the_local_stage_resumes_from_its_checkpoint_on_sqlite() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let db = dir.path().join("c.db").to_string_lossy().to_string();
+    let t = trace();
+    kill_inside_local_stage(
+        Deployment::Sqlite(&db),
+        &|s| job(s, &t),
+        &["multi_start", "restart"],
+    );
+}
+
+/// The Levenberg–Marquardt multi-start or restart stage, PostgreSQL with
+/// two workers.
+#[test]
+fn killed_inside_the_local_stage_resumes_on_postgres_with_two_workers() {
+    if scratch::skip_postgres() {
+        println!("SKIP: COLLIC_SKIP_POSTGRES=1");
+        return;
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let db = rt.block_on(ScratchDatabase::create()).unwrap_or_else(|e| {
+        panic!(
+            "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
+            scratch::admin_url()
+        )
+    });
+    let url = db.url.clone();
+    let t = trace();
+    let result = std::panic::catch_unwind(|| {
+        kill_inside_local_stage(
+            Deployment::Postgres(&url),
+            &|s| job(s, &t),
+            &["multi_start", "restart"],
+        )
+    });
+    rt.block_on(db.drop_database()).expect("drop database");
+    if let Err(panic) = result {
+        std::panic::resume_unwind(panic);
+    }
+}
+
+/// A reflex job killed inside its journalled fine stage (exact-law simplex
+/// and Gauss-Newton polish), SQLite.
+#[test]
+fn reflex_job_killed_inside_its_simplex_resumes_on_sqlite() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let db = dir.path().join("c.db").to_string_lossy().to_string();
+    let t = trace();
+    let body = |subject: &str| {
+        json!({
+            "subject": subject, "controller": "reflex", "scenario": "dil-braking",
+            "objective": "mse", "seed": 21, "window": {"start_s": 1.0, "end_s": 1.4},
+            "optimiser": {"swarm_size": SWARM, "generations": 4, "stall": 0, "refine_iterations": 20},
+            "trace": {"format": "csv", "content": t}
+        })
+        .to_string()
+    };
+    kill_inside_local_stage(Deployment::Sqlite(&db), &body, &["multi_start", "fine"]);
 }

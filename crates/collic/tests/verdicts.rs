@@ -10,58 +10,10 @@ use collic_fit::request::{CalibrationRequest, Models, RequestLimits};
 use collic_model::library::ModelLibrary;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+use support::{addr_of, http, spawn};
 
-/// Kills the server when the test ends, pass or fail.
-struct Server(Child);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, Value) {
-    let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(30))).ok();
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).expect("write");
-    s.write_all(body.as_bytes()).expect("write");
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).expect("read");
-    let status = resp
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let (head, body) = resp.split_once("\r\n\r\n").unwrap_or((resp.as_str(), ""));
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        let mut out = String::new();
-        let mut rest = body;
-        while let Some((len, tail)) = rest.split_once("\r\n") {
-            let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
-            if n == 0 || tail.len() < n {
-                break;
-            }
-            out.push_str(&tail[..n]);
-            rest = tail[n..].trim_start_matches("\r\n");
-        }
-        out
-    } else {
-        body.to_string()
-    };
-    (status, serde_json::from_str(&body).unwrap_or(Value::Null))
-}
+mod support;
 
 /// Issue 12's subject: PD `k_p 0.4, k_d 0.06, tau 0.09`, 0.3 mm noise.
 fn trace_csv(models: &Models) -> String {
@@ -122,28 +74,14 @@ fn posted_subjects_get_the_library_verdict_and_parameters() {
     starved_body["optimiser"] = json!({"swarm_size": 4, "generations": 1, "refine": false});
 
     let dir = tempfile::tempdir().expect("tempdir");
+    let db = dir.path().join("collic.db").to_string_lossy().to_string();
     // from the repository root, where the service finds its model files
-    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
-        .current_dir(&root)
-        .args(["serve", "--bind", "127.0.0.1:0", "--workers", "1", "--db"])
-        .arg(dir.path().join("collic.db"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start collic serve");
-    let stdout = child.stdout.take().expect("stdout");
-    let _server = Server(child);
-    let mut line = String::new();
-    BufReader::new(stdout)
-        .read_line(&mut line)
-        .expect("listen line");
-    let addr = line
-        .trim()
-        .rsplit("http://")
-        .next()
-        .unwrap_or("")
-        .to_string();
+    let (_server, line) = spawn(
+        &["serve", "--bind", "127.0.0.1:0", "--workers", "1"],
+        &db,
+        "30",
+    );
+    let addr = addr_of(&line);
     let mut ids = vec![];
     for body in [&default_body, &starved_body] {
         let (code, resp) = http(&addr, "POST", "/calibrations", &body.to_string());

@@ -8,69 +8,21 @@
 //! 127.0.0.1:5432); `COLLIC_SKIP_POSTGRES=1` skips, otherwise a missing server
 //! fails the test.
 
+mod support;
+
 use std::collections::HashSet;
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{JobFilter, JobStatus, ParameterSetFilter, Store};
+use support::{http_text, root, Proc};
 
 const LEASE_SECS: &str = "3";
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(30))).ok();
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).expect("write");
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).expect("read");
-    let status = resp
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = resp
-        .split_once("\r\n\r\n")
-        .map(|x| x.1.to_string())
-        .unwrap_or_default();
-    (status, body)
-}
-
-/// A child process killed (if still running) when dropped.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
+/// `collic ARGS` on `db` with [`LEASE_SECS`] leases.
 fn spawn(args: &[&str], db: &str) -> (Proc, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
-        .current_dir(root())
-        .args(args)
-        .args(["--db", db, "--lease-secs", LEASE_SECS])
-        .env_remove("COLLIC_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn collic");
-    let stdout = child.stdout.take().expect("stdout");
-    let mut lines = BufReader::new(stdout).lines();
-    let first = lines.next().expect("a line").expect("read line");
-    std::thread::spawn(move || for _ in lines {});
-    (Proc(child), first)
+    support::spawn(args, db, LEASE_SECS)
 }
 
 fn job_config(subject: &str, seed: u64, trace: &str, generations: u64) -> String {
@@ -138,11 +90,11 @@ fn scenario(rt: &tokio::runtime::Runtime, url: &str) {
         .next()
         .expect("addr")
         .to_string();
-    let (code, body) = http(&addr, "GET", "/healthz", "");
+    let (code, body) = http_text(&addr, "GET", "/healthz", "");
     assert_eq!(code, 200, "{body}");
     let mut ids = Vec::new();
     for i in 0..8 {
-        let (code, body) = http(
+        let (code, body) = http_text(
             &addr,
             "POST",
             "/calibrations",
@@ -250,12 +202,12 @@ fn scenario(rt: &tokio::runtime::Runtime, url: &str) {
         let kp = s.parameters["k_p"].as_f64().expect("k_p");
         assert!(kp.is_finite() && kp > 0.0, "{s:?}");
     }
-    let (_, body) = http(&addr, "GET", &format!("/calibrations/{}", victim.id), "");
+    let (_, body) = http_text(&addr, "GET", &format!("/calibrations/{}", victim.id), "");
     let v: serde_json::Value = serde_json::from_str(&body).expect("json");
     assert_eq!(v["status"], "succeeded", "{v}");
 
     // SIGTERM: worker B gives a running job back to the queue and exits.
-    let (code, body) = http(
+    let (code, body) = http_text(
         &addr,
         "POST",
         "/calibrations",

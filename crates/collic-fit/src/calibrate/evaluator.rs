@@ -5,13 +5,50 @@
 //! (`map_init`) and reuses it for all its runs (the simulator itself does
 //! not allocate per run). A diverging simulation costs the objective's
 //! finite penalty and is counted; cancellation (an [`AtomicBool`]) is
-//! checked before every evaluation.
+//! checked before every evaluation. With a [`Journal`] attached (the
+//! local stages of a checkpointed calibration), every simulation is
+//! recorded, and one the resumed checkpoint recorded is taken from it.
 
 use super::problem::{Fidelity, Problem};
+use crate::checkpoint::{Journal, Outcome};
 use crate::objective::{Metric, Signals};
 use crate::optim::BatchCost;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
+
+/// A batch result the [`Journal`] can hold.
+trait Journaled: Sized {
+    const KIND: u8;
+    fn outcome(&self) -> Outcome;
+    fn from_outcome(o: Outcome) -> Option<Self>;
+}
+
+impl Journaled for f64 {
+    const KIND: u8 = 0;
+    fn outcome(&self) -> Outcome {
+        Outcome::Cost(*self)
+    }
+    fn from_outcome(o: Outcome) -> Option<f64> {
+        match o {
+            Outcome::Cost(c) => Some(c),
+            _ => None,
+        }
+    }
+}
+
+impl Journaled for Vec<f64> {
+    const KIND: u8 = 1;
+    fn outcome(&self) -> Outcome {
+        Outcome::Residuals(self.clone())
+    }
+    fn from_outcome(o: Outcome) -> Option<Vec<f64>> {
+        match o {
+            Outcome::Residuals(r) => Some(r),
+            _ => None,
+        }
+    }
+}
 
 /// The parallel, counting, cancellable evaluator of a [`Problem`].
 pub struct Evaluator<'p> {
@@ -23,6 +60,7 @@ pub struct Evaluator<'p> {
     fidelity: Fidelity,
     corrections: Option<Signals>,
     smoothing: Option<f64>,
+    journal: OnceLock<(Arc<Journal>, u32)>,
 }
 
 impl<'p> Evaluator<'p> {
@@ -37,6 +75,7 @@ impl<'p> Evaluator<'p> {
             fidelity,
             corrections: None,
             smoothing: None,
+            journal: OnceLock::new(),
             count: AtomicUsize::new(0),
             diverged: AtomicUsize::new(0),
             outside: AtomicUsize::new(0),
@@ -56,6 +95,13 @@ impl<'p> Evaluator<'p> {
     pub fn with_smoothing(mut self, w: f64) -> Evaluator<'p> {
         self.smoothing = (w > 0.0).then_some(w);
         self
+    }
+
+    /// Records every simulation in `journal` as `source` from now on
+    /// (and takes those the resumed checkpoint recorded from it); a
+    /// second journal is ignored.
+    pub(crate) fn attach(&self, journal: &Arc<Journal>, source: u32) {
+        let _ = self.journal.set((journal.clone(), source));
     }
 
     /// Sets the evaluation and divergence counts (resuming from a
@@ -80,13 +126,14 @@ impl<'p> Evaluator<'p> {
 impl Evaluator<'_> {
     /// Evaluate every point of `xs` in parallel: `done` maps a finished
     /// run's responses to the result, `failed` gives a failed run's.
-    fn batch<T: Send>(
+    fn batch<T: Send + Journaled>(
         &self,
         xs: &[Vec<f64>],
         done: impl Fn(&[&collic_sim::Response]) -> T + Sync,
         failed: impl Fn() -> T + Sync,
     ) -> Vec<Option<T>> {
         let p = self.problem;
+        let journal = self.journal.get();
         xs.par_iter()
             .map_init(
                 || p.workers(self.fidelity).ok(),
@@ -99,22 +146,36 @@ impl Evaluator<'_> {
                         self.outside.fetch_add(1, Ordering::Relaxed);
                         p.bounds.project(&mut x);
                     }
-                    self.count.fetch_add(1, Ordering::Relaxed);
-                    let Some(w) = w.as_mut() else {
-                        self.diverged.fetch_add(1, Ordering::Relaxed);
-                        return Some(failed());
-                    };
-                    match p.run_smoothed(w, &x, self.smoothing) {
-                        Ok(()) => {
-                            let rs: Vec<&collic_sim::Response> =
-                                w.iter().map(|s| s.response()).collect();
-                            Some(done(&rs))
-                        }
-                        Err(_) => {
-                            self.diverged.fetch_add(1, Ordering::Relaxed);
-                            Some(failed())
+                    if let Some((j, source)) = journal {
+                        if let Some((diverged, o)) = j.lookup(*source, T::KIND, &x) {
+                            if let Some(v) = T::from_outcome(o) {
+                                self.count.fetch_add(1, Ordering::Relaxed);
+                                if diverged {
+                                    self.diverged.fetch_add(1, Ordering::Relaxed);
+                                }
+                                return Some(v);
+                            }
                         }
                     }
+                    self.count.fetch_add(1, Ordering::Relaxed);
+                    let (v, diverged) = match w.as_mut() {
+                        None => (failed(), true),
+                        Some(w) => match p.run_smoothed(w, &x, self.smoothing) {
+                            Ok(()) => {
+                                let rs: Vec<&collic_sim::Response> =
+                                    w.iter().map(|s| s.response()).collect();
+                                (done(&rs), false)
+                            }
+                            Err(_) => (failed(), true),
+                        },
+                    };
+                    if diverged {
+                        self.diverged.fetch_add(1, Ordering::Relaxed);
+                    }
+                    if let Some((j, source)) = journal {
+                        j.record(*source, &x, diverged, v.outcome());
+                    }
+                    Some(v)
                 },
             )
             .collect()

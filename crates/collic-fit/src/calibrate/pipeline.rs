@@ -25,7 +25,10 @@ use super::problem::{Fidelity, Problem};
 use super::report::{
     Evaluations, Fit, FitHistory, FittedParam, StageReport, Uncertainty, WallTime,
 };
-use crate::checkpoint::{BatchStart, LocalCheckpoints, SearchSlot};
+use crate::checkpoint::{
+    BatchStart, Journal, LocalCheckpoints, SearchSlot, SOURCE_ANCHOR, SOURCE_FINE, SOURCE_MAPPED,
+    SOURCE_SEARCH,
+};
 use crate::fit_error::FitError;
 use crate::objective::{Metric, Signals};
 use crate::optim::{
@@ -305,10 +308,17 @@ pub fn calibrate_checkpointed(
         .map(|r| r.total_evaluations());
     if let Some(r) = cp.and_then(|c| c.resume.as_ref()) {
         r.check(&fingerprint)?;
-        ctx.evs.restore_counts(r.evaluations, r.diverged);
-        if let crate::checkpoint::Stage::Local { local, .. } = &r.stage {
-            ctx.evf
-                .restore_counts(local.fine_evaluations, local.fine_diverged);
+        match &r.stage {
+            crate::checkpoint::Stage::Local { local, .. } => {
+                ctx.evs.restore_counts(r.evaluations, r.diverged);
+                ctx.evf
+                    .restore_counts(local.fine_evaluations, local.fine_diverged);
+            }
+            // the journal's simulations count again as they are replayed
+            crate::checkpoint::Stage::Journal { swarm, .. } => {
+                ctx.evs.restore_counts(swarm.0, swarm.1)
+            }
+            _ => ctx.evs.restore_counts(r.evaluations, r.diverged),
         }
     }
     let counts = || (ctx.evs.evaluations(), ctx.evs.diverged());
@@ -347,6 +357,29 @@ pub fn calibrate_checkpointed(
             local_resume.map(|l| (l, resumed_at.unwrap_or(0))),
         )
     });
+    // The other local methods' journal: with a sink, or to replay a
+    // `journal` checkpoint.
+    let journal_resume = cp
+        .and_then(|c| c.resume.as_ref())
+        .and_then(|r| match &r.stage {
+            crate::checkpoint::Stage::Journal { entries, .. } => {
+                Some((entries.clone(), r.total_evaluations()))
+            }
+            _ => None,
+        });
+    let has_sink = cp.is_some_and(|c| c.sink.is_some());
+    let journal = (!least_squares_path && (has_sink || journal_resume.is_some())).then(|| {
+        let j = Journal::new(
+            cp.and_then(|c| c.sink.clone()),
+            &fingerprint,
+            swarm.result.clone(),
+            (n_pso, ctx.evs.diverged()),
+            journal_resume,
+        );
+        ctx.evs.attach(&j, SOURCE_SEARCH);
+        ctx.evf.attach(&j, SOURCE_FINE);
+        j
+    });
     let mut p = swarm.result;
     p.best = ctx.map.to_x(&p.best);
     for g in &mut p.generations {
@@ -374,8 +407,18 @@ pub fn calibrate_checkpointed(
     let out = if least_squares_path {
         least_squares(&ctx, local_ck.as_ref(), &p.generations, &mut stages)?
     } else {
-        legacy_local(&ctx, &p.best, p.best_cost, &p.generations, &mut stages)
+        legacy_local(
+            &ctx,
+            journal.as_ref(),
+            &p.best,
+            p.best_cost,
+            &p.generations,
+            &mut stages,
+        )
     };
+    if let Some(j) = &journal {
+        j.stage("uncertainty");
+    }
     let n_ref = ctx.evf.evaluations() + out.n_map_fine;
     let t_ref = start.elapsed().as_secs_f64() - t_pso;
     let r = &out.best;
@@ -1202,11 +1245,31 @@ fn solver_name(m: LocalMethod) -> &'static str {
 /// search step, output space mapping, fine search(es).
 fn legacy_local(
     ctx: &Ctx<'_>,
+    journal: Option<&Arc<Journal>>,
     pso_best: &[f64],
     pso_cost: f64,
     generations: &[Generation],
     stages: &mut Vec<StageReport>,
 ) -> LocalOutcome {
+    // Journal marks: a stage starts (the journal's (hits, simulations)
+    // then), a stage's report marked as resumed when the journal gave it
+    // simulations (whole when it ran none of its own).
+    let begin = |name: &str| {
+        journal.map(|j| {
+            j.stage(name);
+            (j.hits(), j.recorded())
+        })
+    };
+    let mark = |report: StageReport, at_start: Option<(usize, usize)>| match (
+        journal.and_then(|j| j.resumed_at().map(|at| (j, at))),
+        at_start,
+    ) {
+        (Some((j, at)), Some((hits, recorded))) if j.hits() > hits => {
+            report.resumed(at, j.recorded() == recorded)
+        }
+        _ => report,
+    };
+    let mut mark_start = begin("multi_start");
     let opts = ctx.opts;
     let problem = ctx.problem;
     let bounds = ctx.bounds();
@@ -1247,12 +1310,18 @@ fn legacy_local(
     };
     let n_local = evs.evaluations() - before;
     if !local.is_empty() {
-        stages.push(stage_of(
-            "multi_start",
-            &format!("{start_solver} (search step)"),
-            &local,
-            n_local,
+        stages.push(mark(
+            stage_of(
+                "multi_start",
+                &format!("{start_solver} (search step)"),
+                &local,
+                n_local,
+            ),
+            mark_start,
         ));
+    }
+    if opts.space_mapping_iterations > 0 {
+        mark_start = begin("space_mapping");
     }
     if let Some(best) = best_of(&local) {
         ctx.report("local", local.len(), evs.evaluations(), best);
@@ -1273,14 +1342,17 @@ fn legacy_local(
     let mut n_map_fine = 0;
     let mut map_stop = None;
     if !ctx.cancelled() {
-        for _ in 0..opts.space_mapping_iterations {
+        for pass in 0..opts.space_mapping_iterations {
             if ctx.cancelled() || f_cur.is_some_and(|f| f <= ctx.target) {
                 break;
             }
-            let (Ok(sf), Ok(sc)) = (
-                problem.signals(&x_cur, Fidelity::Fine),
-                problem.signals(&x_cur, Fidelity::Search),
-            ) else {
+            let anchor = |k: u32, fidelity: Fidelity| match journal {
+                Some(j) => j.signals(SOURCE_ANCHOR + 2 * pass as u32 + k, &x_cur, || {
+                    problem.signals(&x_cur, fidelity)
+                }),
+                None => problem.signals(&x_cur, fidelity),
+            };
+            let (Ok(sf), Ok(sc)) = (anchor(0, Fidelity::Fine), anchor(1, Fidelity::Search)) else {
                 break;
             };
             n_map_fine += 1;
@@ -1300,6 +1372,9 @@ fn legacy_local(
             let evc = Evaluator::new(problem, Fidelity::Search, ctx.cancel)
                 .with_smoothing(ctx.smoothing)
                 .with_corrections(corr);
+            if let Some(j) = journal {
+                evc.attach(j, SOURCE_MAPPED + pass as u32);
+            }
             let r = local_search(
                 ctx,
                 &evc,
@@ -1327,19 +1402,23 @@ fn legacy_local(
         }
     }
     if let Some(s) = map_stop {
-        stages.push(StageReport::new(
-            "space_mapping",
-            &format!("{solver} (corrected search step)"),
-            s,
-            mapping.len(),
-            mapping
-                .last()
-                .map(|m| m.len().saturating_sub(1))
-                .unwrap_or(0),
-            n_map_coarse + n_map_fine,
-            f_cur.unwrap_or(f64::NAN),
+        stages.push(mark(
+            StageReport::new(
+                "space_mapping",
+                &format!("{solver} (corrected search step)"),
+                s,
+                mapping.len(),
+                mapping
+                    .last()
+                    .map(|m| m.len().saturating_sub(1))
+                    .unwrap_or(0),
+                n_map_coarse + n_map_fine,
+                f_cur.unwrap_or(f64::NAN),
+            ),
+            mark_start,
         ));
     }
+    mark_start = begin("fine");
     let x_start = x_cur;
     // The start's cost at the fine step (the refinement's start).
     let f0 = if ctx.cancelled() {
@@ -1434,14 +1513,17 @@ fn legacy_local(
         ),
         None => disabled(&x_start, pso_cost),
     };
-    stages.push(StageReport::new(
-        "fine",
-        &format!("{solver} (fine step)"),
-        r.stop,
-        1 + fine_runs.len(),
-        r.steps.len().saturating_sub(1),
-        evf.evaluations() - before,
-        r.best_cost,
+    stages.push(mark(
+        StageReport::new(
+            "fine",
+            &format!("{solver} (fine step)"),
+            r.stop,
+            1 + fine_runs.len(),
+            r.steps.len().saturating_sub(1),
+            evf.evaluations() - before,
+            r.best_cost,
+        ),
+        mark_start,
     ));
     LocalOutcome {
         best: r,

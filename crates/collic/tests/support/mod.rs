@@ -1,0 +1,121 @@
+//! What the process-level tests of `collic` share: the repository root,
+//! `collic` child processes killed when dropped, a minimal HTTP/1.1
+//! client and job polling. (`mod support;` in each test file; every test
+//! file is its own crate and uses only some of these.)
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// A child process killed (if still running) when dropped, pass or fail.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `collic ARGS --db DB --lease-secs LEASE` in the repository root
+/// (no API token) and returns it with the first line it printed; the rest
+/// of its output is drained.
+pub fn spawn(args: &[&str], db: &str, lease_secs: &str) -> (Proc, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
+        .current_dir(root())
+        .args(args)
+        .args(["--db", db, "--lease-secs", lease_secs])
+        .env_remove("COLLIC_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn collic");
+    let stdout = child.stdout.take().expect("stdout");
+    let mut lines = BufReader::new(stdout).lines();
+    let first = lines.next().expect("a line").expect("read line");
+    std::thread::spawn(move || for _ in lines {});
+    (Proc(child), first)
+}
+
+/// The `host:port` of a `... http://host:port` line.
+pub fn addr_of(line: &str) -> String {
+    line.trim()
+        .rsplit("http://")
+        .next()
+        .expect("addr")
+        .to_string()
+}
+
+/// One request with a JSON body (`Connection: close`): status and body
+/// text (a chunked body decoded).
+pub fn http_text(addr: &str, method: &str, path: &str, body: &str) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(60))).ok();
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes()).expect("write");
+    s.write_all(body.as_bytes()).expect("write");
+    let mut resp = String::new();
+    s.read_to_string(&mut resp).expect("read");
+    let status = resp
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let (head, body) = resp.split_once("\r\n\r\n").unwrap_or((resp.as_str(), ""));
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        let mut out = String::new();
+        let mut rest = body;
+        while let Some((len, tail)) = rest.split_once("\r\n") {
+            let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
+            if n == 0 || tail.len() < n {
+                break;
+            }
+            out.push_str(&tail[..n]);
+            rest = tail[n..].trim_start_matches("\r\n");
+        }
+        out
+    } else {
+        body.to_string()
+    };
+    (status, body)
+}
+
+/// [`http_text`] with the body parsed as JSON (`Null` when it is not).
+pub fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, Value) {
+    let (status, text) = http_text(addr, method, path, body);
+    (status, serde_json::from_str(&text).unwrap_or(Value::Null))
+}
+
+/// Polls `GET /calibrations/{id}` until the job has ended (succeeded,
+/// failed or cancelled); panics after `timeout`.
+pub fn wait_final(addr: &str, id: &str, timeout: Duration) -> Value {
+    let t0 = Instant::now();
+    loop {
+        let (code, v) = http(addr, "GET", &format!("/calibrations/{id}"), "");
+        assert_eq!(code, 200, "{v}");
+        if matches!(
+            v["status"].as_str(),
+            Some("succeeded" | "failed" | "cancelled")
+        ) {
+            return v;
+        }
+        assert!(t0.elapsed() < timeout, "job {id} did not end: {v}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
