@@ -109,6 +109,12 @@ pub struct CalibrationOptions {
     /// (0: the exact law throughout). The fine phase always uses the exact law.
     #[serde(default)]
     pub smoothing: f64,
+    /// Reflex (with `smoothing > 0`): narrower strain widths of the
+    /// smoothed law, in turn, on which every multi-start result is refined
+    /// (a simplex at the search step) before the exact-law fine stage (a
+    /// continuation in the smoothing width; empty: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub smoothing_continuation: Vec<f64>,
     /// Fine-step searches from this many of the best distinct multi-start
     /// results (at least 1; [`LocalMethod::Simplex`] and
     /// [`LocalMethod::LeastSquares`]).
@@ -191,6 +197,14 @@ pub const REFLEX_MAX_GENERATIONS: usize = 45;
 pub const REFLEX_START_ITERATIONS: usize = 10;
 /// Strain width of the smoothed reflex in the global phases.
 pub const REFLEX_SMOOTHING: f64 = 3e-3;
+/// Continuation in the smoothing width of a reflex calibration: the
+/// narrower strain widths on which the multi-start results are refined
+/// before the exact-law fine stage.
+pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 1] = [1e-3];
+/// Width of the delay slices of a reflex calibration (s): the multi-start
+/// candidates include, for each slice of the delay's bounds, the smoothed
+/// law's fit of the other parameters with the delay held at its centre.
+pub const REFLEX_DELAY_SLICE: f64 = 0.01;
 /// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
 /// calibration.
 pub const REFLEX_FINE_STARTS: usize = 1;
@@ -212,6 +226,7 @@ impl Default for CalibrationOptions {
             space_mapping_iterations: 4,
             local_method: LocalMethod::Gradient,
             smoothing: 0.0,
+            smoothing_continuation: vec![],
             fine_starts: 1,
             polish_tolerance: 1e-7,
             restarts: 0,
@@ -251,6 +266,8 @@ impl CalibrationOptions {
             LocalMethod::Simplex | LocalMethod::Pattern => CalibrationOptions {
                 starts: REFLEX_STARTS,
                 smoothing: REFLEX_SMOOTHING,
+                smoothing_continuation: REFLEX_SMOOTHING_CONTINUATION.to_vec(),
+                delay_slice_width: REFLEX_DELAY_SLICE,
                 fine_starts: REFLEX_FINE_STARTS,
                 start_iterations: REFLEX_START_ITERATIONS,
                 space_mapping_iterations: 0,

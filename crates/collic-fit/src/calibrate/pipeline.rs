@@ -39,6 +39,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+#[path = "reflex.rs"]
+mod reflex;
+
 /// Weighted mean square of the MSE targets (the cost of a zero signal).
 fn signal_power(problem: &Problem) -> f64 {
     let zeros: Signals = problem
@@ -1219,7 +1222,8 @@ fn legacy_local(
     };
     // Multi-start: local searches at the search step from the best
     // mutually distant points of the whole swarm history, in parallel.
-    let starts = select_starts(generations, &ctx.map, opts.starts, opts.start_radius, &[]);
+    let before_slices = evs.evaluations();
+    let starts = reflex::multi_starts(ctx, generations, stages);
     let before = evs.evaluations();
     let lm_starts = opts.least_squares_starts && evs.has_residuals();
     let coarse_lm = coarse_lm_options(opts);
@@ -1254,6 +1258,8 @@ fn legacy_local(
             n_local,
         ));
     }
+    let (local, n_narrow) = reflex::narrow(ctx, local, stages);
+    let n_local = n_local + n_narrow + before - before_slices;
     if let Some(best) = best_of(&local) {
         ctx.report("local", local.len(), evs.evaluations(), best);
     }
