@@ -4,7 +4,7 @@
 //! swarm ever sample it?
 //!
 //! ```text
-//! cargo run --release -p collic-fit --example reflex_diag -- 3,14 [--width 3e-3]
+//! cargo run --release -p collic-fit --example reflex_diag -- 3,14 [--width 3e-3] [--at STIM,THRESHOLD,TAU]
 //! ```
 //!
 //! For each subject: the exact fine cost and the smoothed search cost at
@@ -55,6 +55,12 @@ fn main() -> Result<()> {
         .map(|s| s.parse())
         .transpose()?
         .unwrap_or(REFLEX_SMOOTHING);
+    let at: Option<Vec<f64>> = a
+        .iter()
+        .position(|s| s == "--at")
+        .and_then(|i| a.get(i + 1))
+        .map(|s| s.split(',').map(|x| x.trim().parse()).collect())
+        .transpose()?;
     let mut popts = PopulationOptions::new(ControllerKind::Reflex);
     popts.only = Some(only.clone());
     let pop = Population::new(popts)?;
@@ -65,6 +71,23 @@ fn main() -> Result<()> {
         let c = |e: &Evaluator<'_>, x: &[f64]| e.costs(&[x.to_vec()])[0].unwrap_or(f64::NAN);
         let floor = c(&evf, &truth);
         let s_truth = c(&evs, &truth);
+        if let Some(at) = &at {
+            // no fit: the costs at a given point and the smoothed minima
+            // next to it and next to the truth
+            let b = problem.bounds();
+            for (name, x0) in [("point", at.clone()), ("truth", truth.clone())] {
+                let c0 = c(&evs, &x0);
+                let steps: Vec<f64> = (0..x0.len())
+                    .map(|j| 0.05 * (x0[j] - b.lo()[j]) / b.width(j))
+                    .collect();
+                let r = nelder_mead(&evs, b, &x0, c0, &steps, 1e-4, 150, f64::NEG_INFINITY, Instant::now());
+                println!(
+                    "subject {i} {name} [{}]: smoothed (w {width:e}) {c0:.4}, exact fine {:.4}; smoothed minimum next to it [{}] (max rel err to truth {:.1} %) smoothed {:.4} exact fine {:.4}",
+                    fmt(&x0), c(&evf, &x0), fmt(&r.best), 100.0 * rel(&r.best, &truth), r.best_cost, c(&evf, &r.best)
+                );
+            }
+            continue;
+        }
         let opts = CalibrationOptions::for_controller(ControllerKind::Reflex, Metric::Mse);
         let fit = calibrate(&problem, &opts, None, None)?;
         let xf: Vec<f64> = fit.fitted.iter().map(|f| f.value).collect();

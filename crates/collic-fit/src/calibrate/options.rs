@@ -200,11 +200,11 @@ pub const REFLEX_SMOOTHING: f64 = 3e-3;
 /// Continuation in the smoothing width of a reflex calibration: the
 /// narrower strain widths on which the multi-start results are refined
 /// before the exact-law fine stage.
-pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 1] = [1e-3];
+pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 2] = [1e-3, 3e-4];
 /// Width of the delay slices of a reflex calibration (s): the multi-start
 /// candidates include, for each slice of the delay's bounds, the smoothed
 /// law's fit of the other parameters with the delay held at its centre.
-pub const REFLEX_DELAY_SLICE: f64 = 0.01;
+pub const REFLEX_DELAY_SLICE: f64 = 0.02;
 /// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
 /// calibration.
 pub const REFLEX_FINE_STARTS: usize = 1;

@@ -1258,7 +1258,7 @@ fn legacy_local(
             n_local,
         ));
     }
-    let (local, n_narrow) = reflex::narrow(ctx, local, stages);
+    let (local, n_narrow) = reflex::narrow(ctx, local, generations, stages);
     let n_local = n_local + n_narrow + before - before_slices;
     if let Some(best) = best_of(&local) {
         ctx.report("local", local.len(), evs.evaluations(), best);

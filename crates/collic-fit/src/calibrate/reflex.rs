@@ -17,114 +17,213 @@
 //! narrow bowl.
 
 use super::{
-    chain, delay_slices, history_points, select_from, select_starts, Ctx, Evaluator, Fidelity,
+    chain, coarse_lm_options, dist, history_points, select_starts, Ctx, Evaluator, Fidelity,
     RefineResult, StageReport,
 };
-use crate::optim::{nelder_mead, BatchCost, Generation, Stop};
+use crate::optim::{levenberg_marquardt, nelder_mead, BatchCost, Generation, LmOptions, Sliced, Stop};
 use rayon::prelude::*;
 
 /// The multi-start points of a reflex calibration: the best mutually
-/// distant points of the swarm history, joined (with a smoothed law and
-/// `delay_slice_width > 0`) by the results of the delay slices (the
-/// other parameters fitted on the smoothed law with the delay held at
-/// each slice's centre; `delay_slices` pushes its stage report).
+/// distant points of the swarm history (the delay slices join the
+/// candidates later, in [`narrow`], at a narrower width).
 pub(super) fn multi_starts(
     ctx: &Ctx<'_>,
     generations: &[Generation],
-    stages: &mut Vec<StageReport>,
+    _stages: &mut Vec<StageReport>,
 ) -> Vec<(Vec<f64>, f64)> {
     let opts = ctx.opts;
-    if ctx.smoothing > 0.0 && opts.delay_slice_width > 0.0 {
-        if let Ok((slices, _)) = delay_slices(ctx, None, generations, stages) {
-            if !slices.is_empty() {
-                let mut pool = history_points(generations);
-                pool.extend(slices);
-                return select_from(pool, &ctx.map, opts.starts, opts.start_radius, &[]);
-            }
-        }
-    }
     select_starts(generations, &ctx.map, opts.starts, opts.start_radius, &[])
 }
 
-/// Continuation in the smoothing width: every multi-start result is
-/// refined by a simplex at the search step on the smoothed law of each
-/// width of `smoothing_continuation` in turn (narrower than the global
-/// phases' width), so the exact-law fine stage starts from the smoothed
-/// minimum closest to the exact law's. The results' costs are those at
-/// the narrowest width (so the fine stage ranks them at that width).
-/// Returns the results and the simulations spent; pushes a
-/// `smoothing_continuation` stage report.
-pub(super) fn narrow(
-    ctx: &Ctx<'_>,
-    local: Vec<RefineResult>,
-    stages: &mut Vec<StageReport>,
-) -> (Vec<RefineResult>, usize) {
-    let opts = ctx.opts;
-    let widths: Vec<f64> = opts
+/// The continuation widths of a calibration: `smoothing_continuation`'s
+/// widths below the global phases' width (none without smoothing).
+fn widths(ctx: &Ctx<'_>) -> Vec<f64> {
+    if ctx.smoothing <= 0.0 {
+        return vec![];
+    }
+    ctx.opts
         .smoothing_continuation
         .iter()
         .copied()
         .filter(|w| w.is_finite() && *w > 0.0 && *w < ctx.smoothing)
-        .collect();
-    if ctx.smoothing <= 0.0 || widths.is_empty() || local.is_empty() || ctx.cancelled() {
+        .collect()
+}
+
+/// Continuation in the delay at width `ev`'s smoothing: the delay's
+/// bounds cut into slices `delay_slice_width` wide; in each, the other
+/// parameters fitted (Levenberg–Marquardt at the search step, at most 6
+/// iterations) with the delay held at the slice's centre, from the best
+/// swarm point of the slice (else the best overall), all in parallel.
+/// Returns the slices' results (full parameter vectors).
+fn slices(ctx: &Ctx<'_>, ev: &Evaluator<'_>, generations: &[Generation]) -> Vec<RefineResult> {
+    let opts = ctx.opts;
+    let problem = ctx.problem;
+    let b = ctx.bounds();
+    let Some(j) = problem
+        .free
+        .iter()
+        .position(|f| f.name == opts.delay_parameter)
+    else {
+        return vec![];
+    };
+    if opts.delay_slice_width.is_nan()
+        || opts.delay_slice_width <= 0.0
+        || problem.dim() < 2
+        || ctx.cancelled()
+    {
+        return vec![];
+    }
+    let (lo, hi) = (b.lo()[j], b.hi()[j]);
+    let n = ((hi - lo) / opts.delay_slice_width)
+        .ceil()
+        .clamp(1.0, 1000.0) as usize;
+    let half = 0.5 * (hi - lo) / n as f64;
+    let mut pool = history_points(generations);
+    pool.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let Some(best) = pool.first().map(|p| p.0.clone()) else {
+        return vec![];
+    };
+    let lm = LmOptions {
+        max_iterations: opts.start_iterations.min(6),
+        ..coarse_lm_options(opts)
+    };
+    (0..n)
+        .into_par_iter()
+        .filter_map(|k| {
+            let centre = lo + (2 * k + 1) as f64 * half;
+            let sliced = Sliced {
+                inner: ev,
+                index: j,
+                value: centre,
+            };
+            let start = pool
+                .iter()
+                .find(|(x, _)| (x[j] - centre).abs() <= half)
+                .map(|p| p.0.clone())
+                .unwrap_or_else(|| best.clone());
+            let sb = sliced.bounds(b).ok()?;
+            let r = levenberg_marquardt(&sliced, &sb, &sliced.narrow(&start), &lm, ctx.start, None)
+                .ok()?;
+            let r = r.result;
+            r.best_cost.is_finite().then(|| RefineResult {
+                best: sliced.widen(&r.best),
+                steps: r
+                    .steps
+                    .into_iter()
+                    .map(|mut s| {
+                        s.params = sliced.widen(&s.params);
+                        s
+                    })
+                    .collect(),
+                ..r
+            })
+        })
+        .collect()
+}
+
+/// Continuation in the smoothing width (and, at the first narrower width,
+/// in the delay): every multi-start result is refined by a simplex at the
+/// search step on the smoothed law of each width of
+/// `smoothing_continuation` in turn (narrower than the global phases'
+/// width); at the first of them the delay slices ([`slices`]) are fitted
+/// too and the best `starts` mutually distant slice results (not within
+/// `start_radius` of a refined multi-start result) join the candidates
+/// and continue through the remaining widths. So the exact-law fine stage
+/// starts from the smoothed minimum closest to the exact law's, in the
+/// delay basin the narrow law prefers. The results' costs are those at
+/// the narrowest width (the fine stage ranks them at that width). Returns
+/// the results and the simulations spent; pushes a
+/// `smoothing_continuation` stage report.
+pub(super) fn narrow(
+    ctx: &Ctx<'_>,
+    local: Vec<RefineResult>,
+    generations: &[Generation],
+    stages: &mut Vec<StageReport>,
+) -> (Vec<RefineResult>, usize) {
+    let opts = ctx.opts;
+    let widths = widths(ctx);
+    if widths.is_empty() || local.is_empty() || ctx.cancelled() {
         return (local, 0);
     }
     let evs: Vec<Evaluator<'_>> = widths
         .iter()
         .map(|w| Evaluator::new(ctx.problem, Fidelity::Search, ctx.cancel).with_smoothing(*w))
         .collect();
-    let out: Vec<RefineResult> = local
-        .into_par_iter()
-        .map(|r| {
-            let mut r = r;
-            for ev in &evs {
-                if ev.cancelled() {
-                    break;
-                }
-                let Some(c0) = ev.costs(std::slice::from_ref(&r.best))[0] else {
-                    break;
-                };
-                let x0 = r.best.clone();
-                let n = nelder_mead(
-                    ev,
-                    ctx.bounds(),
-                    &x0,
-                    c0,
-                    &ctx.rel_steps(&x0, CONTINUATION_STEP),
-                    0.002,
-                    opts.start_iterations * 4,
-                    f64::NEG_INFINITY,
-                    ctx.start,
-                );
-                r = chain(r, n);
-            }
-            r
-        })
-        .collect();
+    let simplex = |ev: &Evaluator<'_>, r: RefineResult| -> RefineResult {
+        if ev.cancelled() {
+            return r;
+        }
+        let Some(c0) = ev.costs(std::slice::from_ref(&r.best))[0] else {
+            return r;
+        };
+        let x0 = r.best.clone();
+        let n = nelder_mead(
+            ev,
+            ctx.bounds(),
+            &x0,
+            c0,
+            &ctx.rel_steps(&x0, CONTINUATION_STEP),
+            0.002,
+            opts.start_iterations * 4,
+            f64::NEG_INFINITY,
+            ctx.start,
+        );
+        chain(r, n)
+    };
+    // the first width: the multi-start results and the delay slices
+    let mut cands: Vec<RefineResult> = local.into_par_iter().map(|r| simplex(&evs[0], r)).collect();
+    let mut sl = slices(ctx, &evs[0], generations);
+    sl.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+    let n_sliced = sl.len();
+    let mut taken = 0;
+    for r in sl {
+        if taken >= opts.starts {
+            break;
+        }
+        let u = ctx.map.to_u(&r.best);
+        if cands
+            .iter()
+            .all(|c| dist(&ctx.map.to_u(&c.best), &u) >= opts.start_radius)
+        {
+            cands.push(r);
+            taken += 1;
+        }
+    }
+    // the further widths
+    for ev in &evs[1..] {
+        cands = cands.into_par_iter().map(|r| simplex(ev, r)).collect();
+    }
     let n: usize = evs.iter().map(|e| e.evaluations()).sum();
-    let best = out
+    let diverged: usize = evs.iter().map(|e| e.diverged()).sum();
+    // They are search-step simulations like the others: counted with the
+    // search-step evaluator's (the fit's totals and checkpoints).
+    ctx.evs
+        .restore_counts(ctx.evs.evaluations() + n, ctx.evs.diverged() + diverged);
+    let best = cands
         .iter()
         .min_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+    let solver = format!(
+        "collic bounded Nelder-Mead on the smoothed law of width {} ({} delay slices at the first; search step)",
+        widths
+            .iter()
+            .map(|w| format!("{w:e}"))
+            .collect::<Vec<_>>()
+            .join(", "),
+        n_sliced
+    );
     stages.push(match best {
         Some(b) => StageReport::new(
             "smoothing_continuation",
-            &format!(
-                "collic bounded Nelder-Mead, smoothed law of width {} (search step)",
-                widths
-                    .iter()
-                    .map(|w| format!("{w:e}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
+            &solver,
             b.stop,
-            out.len(),
+            cands.len(),
             b.steps.len().saturating_sub(1),
             n,
             b.best_cost,
         ),
         None => StageReport::new(
             "smoothing_continuation",
-            "collic bounded Nelder-Mead",
+            &solver,
             Stop::Disabled,
             0,
             0,
@@ -132,7 +231,7 @@ pub(super) fn narrow(
             f64::NAN,
         ),
     });
-    (out, n)
+    (cands, n)
 }
 
 /// Simplex steps of [`narrow`] (fraction of each value): the narrower
