@@ -20,7 +20,9 @@ use super::{
     chain, coarse_lm_options, dist, history_points, select_starts, Ctx, Evaluator, Fidelity,
     RefineResult, StageReport,
 };
-use crate::optim::{levenberg_marquardt, nelder_mead, BatchCost, Generation, LmOptions, Sliced, Stop};
+use crate::optim::{
+    levenberg_marquardt, nelder_mead, BatchCost, Generation, LmOptions, Sliced, Stop,
+};
 use rayon::prelude::*;
 
 /// The multi-start points of a reflex calibration: the best mutually
@@ -122,8 +124,9 @@ fn slices(ctx: &Ctx<'_>, ev: &Evaluator<'_>, generations: &[Generation]) -> Vec<
 }
 
 /// Continuation in the smoothing width (and, at the first narrower width,
-/// in the delay): every multi-start result is refined by a simplex at the
-/// search step on the smoothed law of each width of
+/// in the delay): every distinct multi-start result is refined by a
+/// simplex (steps 5 % of each value, `4 start_iterations` iterations) at
+/// the search step on the smoothed law of each width of
 /// `smoothing_continuation` in turn (narrower than the global phases'
 /// width); at the first of them the delay slices ([`slices`]) are fitted
 /// too and the best `starts` mutually distant slice results (not within
@@ -149,7 +152,7 @@ pub(super) fn narrow(
         .iter()
         .map(|w| Evaluator::new(ctx.problem, Fidelity::Search, ctx.cancel).with_smoothing(*w))
         .collect();
-    let simplex = |ev: &Evaluator<'_>, r: RefineResult| -> RefineResult {
+    let refine = |ev: &Evaluator<'_>, r: RefineResult| -> RefineResult {
         if ev.cancelled() {
             return r;
         }
@@ -170,8 +173,24 @@ pub(super) fn narrow(
         );
         chain(r, n)
     };
+    // distinct multi-start results only
+    let mut local = local;
+    local.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+    let mut distinct: Vec<RefineResult> = vec![];
+    for r in local {
+        let u = ctx.map.to_u(&r.best);
+        if distinct
+            .iter()
+            .all(|c| dist(&ctx.map.to_u(&c.best), &u) >= 0.25 * opts.start_radius)
+        {
+            distinct.push(r);
+        }
+    }
     // the first width: the multi-start results and the delay slices
-    let mut cands: Vec<RefineResult> = local.into_par_iter().map(|r| simplex(&evs[0], r)).collect();
+    let mut cands: Vec<RefineResult> = distinct
+        .into_par_iter()
+        .map(|r| refine(&evs[0], r))
+        .collect();
     let mut sl = slices(ctx, &evs[0], generations);
     sl.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
     let n_sliced = sl.len();
@@ -183,7 +202,7 @@ pub(super) fn narrow(
         let u = ctx.map.to_u(&r.best);
         if cands
             .iter()
-            .all(|c| dist(&ctx.map.to_u(&c.best), &u) >= opts.start_radius)
+            .all(|c| dist(&ctx.map.to_u(&c.best), &u) >= 0.25 * opts.start_radius)
         {
             cands.push(r);
             taken += 1;
@@ -191,7 +210,7 @@ pub(super) fn narrow(
     }
     // the further widths
     for ev in &evs[1..] {
-        cands = cands.into_par_iter().map(|r| simplex(ev, r)).collect();
+        cands = cands.into_par_iter().map(|r| refine(ev, r)).collect();
     }
     let n: usize = evs.iter().map(|e| e.evaluations()).sum();
     let diverged: usize = evs.iter().map(|e| e.diverged()).sum();
@@ -237,4 +256,7 @@ pub(super) fn narrow(
 /// Simplex steps of [`narrow`] (fraction of each value): the narrower
 /// law's minimum lies within a few percent of the wider one's, except in
 /// the delay and a low threshold (tens of percent; the simplex expands).
+/// (Levenberg–Marquardt instead stalled on the narrow laws' small-scale
+/// roughness at the search step: population subject 24's slice at 70 ms
+/// ended at 36 x the cost the simplex reached.)
 const CONTINUATION_STEP: f64 = 0.05;
