@@ -115,6 +115,11 @@ pub struct CalibrationOptions {
     /// continuation in the smoothing width; empty: none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub smoothing_continuation: Vec<f64>,
+    /// Reflex (with `smoothing > 0`): strain width of the smoothed law on
+    /// which the fine stage first runs Levenberg–Marquardt at the fine step
+    /// before the exact-law polish (0: none).
+    #[serde(default)]
+    pub fine_smoothing: f64,
     /// Fine-step searches from this many of the best distinct multi-start
     /// results (at least 1; [`LocalMethod::Simplex`] and
     /// [`LocalMethod::LeastSquares`]).
@@ -200,7 +205,10 @@ pub const REFLEX_SMOOTHING: f64 = 3e-3;
 /// Continuation in the smoothing width of a reflex calibration: the
 /// narrower strain widths on which the multi-start results are refined
 /// before the exact-law fine stage.
-pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 2] = [1e-3, 3e-4];
+pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 1] = [1e-3];
+/// Strain width of the smoothed law of a reflex calibration's fine-step
+/// Levenberg–Marquardt before the exact-law polish.
+pub const REFLEX_FINE_SMOOTHING: f64 = 3e-4;
 /// Width of the delay slices of a reflex calibration (s): the multi-start
 /// candidates include, for each slice of the delay's bounds, the smoothed
 /// law's fit of the other parameters with the delay held at its centre.
@@ -227,6 +235,7 @@ impl Default for CalibrationOptions {
             local_method: LocalMethod::Gradient,
             smoothing: 0.0,
             smoothing_continuation: vec![],
+            fine_smoothing: 0.0,
             fine_starts: 1,
             polish_tolerance: 1e-7,
             restarts: 0,
@@ -267,6 +276,7 @@ impl CalibrationOptions {
                 starts: REFLEX_STARTS,
                 smoothing: REFLEX_SMOOTHING,
                 smoothing_continuation: REFLEX_SMOOTHING_CONTINUATION.to_vec(),
+                fine_smoothing: REFLEX_FINE_SMOOTHING,
                 delay_slice_width: REFLEX_DELAY_SLICE,
                 fine_starts: REFLEX_FINE_STARTS,
                 start_iterations: REFLEX_START_ITERATIONS,

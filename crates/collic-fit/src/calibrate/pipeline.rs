@@ -1416,7 +1416,7 @@ fn legacy_local(
                 if ctx.cancelled() || fine_runs.iter().any(|r| r.best_cost <= ctx.target) {
                     break;
                 }
-                let run = polish_exact(ctx, evf, x0, c0);
+                let run = reflex::polish(ctx, evf, x0, c0);
                 fine_runs.push(run);
                 if let Some(r) = fine_runs.last() {
                     ctx.report("fine", fine_runs.len(), ctx.total_evaluations(), r);

@@ -17,7 +17,7 @@
 //! narrow bowl.
 
 use super::{
-    chain, coarse_lm_options, dist, history_points, select_starts, Ctx, Evaluator, Fidelity,
+    chain, coarse_lm_options, polish_exact, dist, history_points, select_starts, Ctx, Evaluator, Fidelity,
     RefineResult, StageReport,
 };
 use crate::optim::{
@@ -260,3 +260,48 @@ pub(super) fn narrow(
 /// roughness at the search step: population subject 24's slice at 70 ms
 /// ended at 36 x the cost the simplex reached.)
 const CONTINUATION_STEP: f64 = 0.05;
+
+/// The exact-law fine stage of a reflex calibration from `x0` (exact
+/// fine cost `c0`): with `fine_smoothing > 0` (and a smoothed law), first
+/// Levenberg–Marquardt (`refine.max_iterations`) at the fine step on the
+/// smoothed law of that width, which is smooth at the fine step and whose
+/// minimum lies close to the exact law's (the search step's narrow laws
+/// are rough: a strain crossing of 3e-4 takes less than a 5 ms step);
+/// then `polish_exact` (exact-law simplex and Gauss-Newton polish) from
+/// the better, by the exact fine cost, of `x0` and that result. The
+/// smoothed fine runs are counted with `evf`'s.
+pub(super) fn polish(ctx: &Ctx<'_>, evf: &Evaluator<'_>, x0: &[f64], c0: f64) -> RefineResult {
+    let w = ctx.opts.fine_smoothing;
+    if ctx.smoothing <= 0.0 || !(w > 0.0) || ctx.cancelled() {
+        return polish_exact(ctx, evf, x0, c0);
+    }
+    let ev = Evaluator::new(ctx.problem, Fidelity::Fine, ctx.cancel).with_smoothing(w);
+    let lm = LmOptions {
+        max_iterations: ctx.opts.refine.max_iterations.min(FINE_SMOOTHED_ITERATIONS),
+        ..coarse_lm_options(ctx.opts)
+    };
+    let r = levenberg_marquardt(&ev, ctx.bounds(), x0, &lm, ctx.start, None).ok();
+    evf.restore_counts(
+        evf.evaluations() + ev.evaluations(),
+        evf.diverged() + ev.diverged(),
+    );
+    let Some(r) = r.map(|r| r.result) else {
+        return polish_exact(ctx, evf, x0, c0);
+    };
+    let Some(c1) = evf.costs(std::slice::from_ref(&r.best))[0] else {
+        return polish_exact(ctx, evf, x0, c0);
+    };
+    if c1 < c0 {
+        let x1 = r.best.clone();
+        let smoothed = RefineResult {
+            best_cost: c1,
+            ..r
+        };
+        chain(smoothed, polish_exact(ctx, evf, &x1, c1))
+    } else {
+        polish_exact(ctx, evf, x0, c0)
+    }
+}
+
+/// Iterations of the smoothed fine-step Levenberg–Marquardt of [`polish`].
+const FINE_SMOOTHED_ITERATIONS: usize = 8;
