@@ -208,14 +208,14 @@ pub const REFLEX_SMOOTHING: f64 = 3e-3;
 pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 1] = [1e-3];
 /// Strain width of the smoothed law of a reflex calibration's fine-step
 /// Levenberg–Marquardt before the exact-law polish.
-pub const REFLEX_FINE_SMOOTHING: f64 = 3e-4;
+pub const REFLEX_FINE_SMOOTHING: f64 = 0.0;
 /// Width of the delay slices of a reflex calibration (s): the multi-start
 /// candidates include, for each slice of the delay's bounds, the smoothed
 /// law's fit of the other parameters with the delay held at its centre.
 pub const REFLEX_DELAY_SLICE: f64 = 0.02;
 /// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
 /// calibration.
-pub const REFLEX_FINE_STARTS: usize = 1;
+pub const REFLEX_FINE_STARTS: usize = 2;
 
 impl Default for CalibrationOptions {
     /// The settings of a smooth controller with a rating objective

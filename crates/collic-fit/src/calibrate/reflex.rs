@@ -17,7 +17,8 @@
 //! narrow bowl.
 
 use super::{
-    chain, coarse_lm_options, polish_exact, dist, history_points, select_starts, Ctx, Evaluator, Fidelity,
+    chain, coarse_lm_options, delay_slices, dist, history_points, polish_exact, select_from,
+    select_starts, Ctx, Evaluator, Fidelity,
     RefineResult, StageReport,
 };
 use crate::optim::{
@@ -26,14 +27,26 @@ use crate::optim::{
 use rayon::prelude::*;
 
 /// The multi-start points of a reflex calibration: the best mutually
-/// distant points of the swarm history (the delay slices join the
-/// candidates later, in [`narrow`], at a narrower width).
+/// distant points of the swarm history, joined (with a smoothed law and
+/// `delay_slice_width > 0`) by the results of the delay slices at the
+/// global phases' width (`delay_slices`: the other parameters fitted with
+/// the delay held at each slice's centre; it pushes its stage report).
+/// The delay slices at the first narrower width join later, in [`narrow`].
 pub(super) fn multi_starts(
     ctx: &Ctx<'_>,
     generations: &[Generation],
-    _stages: &mut Vec<StageReport>,
+    stages: &mut Vec<StageReport>,
 ) -> Vec<(Vec<f64>, f64)> {
     let opts = ctx.opts;
+    if ctx.smoothing > 0.0 && opts.delay_slice_width > 0.0 {
+        if let Ok((slices, _)) = delay_slices(ctx, None, generations, stages) {
+            if !slices.is_empty() {
+                let mut pool = history_points(generations);
+                pool.extend(slices);
+                return select_from(pool, &ctx.map, opts.starts, opts.start_radius, &[]);
+            }
+        }
+    }
     select_starts(generations, &ctx.map, opts.starts, opts.start_radius, &[])
 }
 
