@@ -212,7 +212,7 @@ pub const REFLEX_FINE_SMOOTHING: f64 = 0.0;
 /// Width of the delay slices of a reflex calibration (s): the multi-start
 /// candidates include, for each slice of the delay's bounds, the smoothed
 /// law's fit of the other parameters with the delay held at its centre.
-pub const REFLEX_DELAY_SLICE: f64 = 0.02;
+pub const REFLEX_DELAY_SLICE: f64 = 0.01;
 /// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
 /// calibration.
 pub const REFLEX_FINE_STARTS: usize = 2;
