@@ -163,7 +163,11 @@ pub struct CalibrationOptions {
     /// of the slice), and the best slices join the multi-start
     /// candidates. The PD's cost is so sharp in the delay (a basin about
     /// +-10 ms wide) that a swarm can miss the right one; with the delay
-    /// held, the gains' landscape is benign. 0: off.
+    /// held, the gains' landscape is benign. The reflex (smoothed law)
+    /// slices its delay too: at the global phases' width (Levenberg–
+    /// Marquardt; the results join the multi-start pool) and at the first
+    /// `smoothing_continuation` width (the results join the continuation's
+    /// candidates; see `calibrate/reflex.rs`). 0: off.
     #[serde(default)]
     pub delay_slice_width: f64,
     /// See `delay_slice_width`.
@@ -260,8 +264,10 @@ impl CalibrationOptions {
     ///   restart round when the cost stays above three times the trace's
     ///   noise level;
     /// - the on/off `reflex`: a smoothed-reflex swarm (stall test 12
-    ///   generations, at most 45), four multi-start simplex searches on the
-    ///   smoothed law, one exact-law fine simplex followed by a
+    ///   generations, at most 45), delay slices of 10 ms, four multi-start
+    ///   simplex searches on the smoothed law, a continuation to the
+    ///   narrower width 1e-3 (with its own delay slices), two exact-law
+    ///   fine searches from the best distinct candidates, each a simplex followed by a
     ///   Gauss-Newton polish on a stencil-fitted residual model at shrinking
     ///   scales (the exact law's cost jumps as switching instants move
     ///   between integrator stages), no space mapping (the
