@@ -17,9 +17,7 @@
 
 use collic_control::ControllerKind;
 use collic_fit::calibrate::population::{Population, PopulationOptions};
-use collic_fit::calibrate::{
-    calibrate, CalibrationOptions, Evaluator, Fidelity, REFLEX_SMOOTHING,
-};
+use collic_fit::calibrate::{calibrate, CalibrationOptions, Evaluator, Fidelity, REFLEX_SMOOTHING};
 use collic_fit::optim::{nelder_mead, BatchCost};
 use collic_fit::Metric;
 use std::time::Instant;
@@ -80,7 +78,17 @@ fn main() -> Result<()> {
                 let steps: Vec<f64> = (0..x0.len())
                     .map(|j| 0.05 * (x0[j] - b.lo()[j]) / b.width(j))
                     .collect();
-                let r = nelder_mead(&evs, b, &x0, c0, &steps, 1e-4, 150, f64::NEG_INFINITY, Instant::now());
+                let r = nelder_mead(
+                    &evs,
+                    b,
+                    &x0,
+                    c0,
+                    &steps,
+                    1e-4,
+                    150,
+                    f64::NEG_INFINITY,
+                    Instant::now(),
+                );
                 println!(
                     "subject {i} {name} [{}]: smoothed (w {width:e}) {c0:.4}, exact fine {:.4}; smoothed minimum next to it [{}] (max rel err to truth {:.1} %) smoothed {:.4} exact fine {:.4}",
                     fmt(&x0), c(&evf, &x0), fmt(&r.best), 100.0 * rel(&r.best, &truth), r.best_cost, c(&evf, &r.best)

@@ -30,8 +30,9 @@ mod synth;
 
 pub use evaluator::Evaluator;
 pub use options::{
-    CalibrationOptions, LocalMethod, WarmStart, REFLEX_FINE_STARTS, REFLEX_MAX_GENERATIONS,
-    REFLEX_DELAY_SLICE, REFLEX_FINE_SMOOTHING, REFLEX_SMOOTHING, REFLEX_SMOOTHING_CONTINUATION, REFLEX_STALL, REFLEX_STARTS, REFLEX_START_ITERATIONS,
+    CalibrationOptions, LocalMethod, WarmStart, REFLEX_DELAY_SLICE, REFLEX_FINE_SMOOTHING,
+    REFLEX_FINE_STARTS, REFLEX_MAX_GENERATIONS, REFLEX_SMOOTHING, REFLEX_SMOOTHING_CONTINUATION,
+    REFLEX_STALL, REFLEX_STARTS, REFLEX_START_ITERATIONS,
 };
 pub use pipeline::{calibrate, calibrate_checkpointed};
 pub use problem::{free_params, Fidelity, FreeParam, ModelInfo, Problem, DEFAULT_SEARCH_DT};

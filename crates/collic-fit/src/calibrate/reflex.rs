@@ -18,8 +18,7 @@
 
 use super::{
     chain, coarse_lm_options, delay_slices, dist, history_points, polish_exact, select_from,
-    select_starts, Ctx, Evaluator, Fidelity,
-    RefineResult, StageReport,
+    select_starts, Ctx, Evaluator, Fidelity, RefineResult, StageReport,
 };
 use crate::optim::{
     levenberg_marquardt, nelder_mead, BatchCost, Generation, LmOptions, Sliced, Stop,
@@ -306,10 +305,7 @@ pub(super) fn polish(ctx: &Ctx<'_>, evf: &Evaluator<'_>, x0: &[f64], c0: f64) ->
     };
     if c1 < c0 {
         let x1 = r.best.clone();
-        let smoothed = RefineResult {
-            best_cost: c1,
-            ..r
-        };
+        let smoothed = RefineResult { best_cost: c1, ..r };
         chain(smoothed, polish_exact(ctx, evf, &x1, c1))
     } else {
         polish_exact(ctx, evf, x0, c0)

@@ -139,3 +139,38 @@ fn starved_and_wrong_basin_fits_are_not_good() {
     let r = &q.residuals[0];
     assert!(r.ratio.is_some_and(|x| x > 3.0), "{r:?}");
 }
+
+/// A reflex subject of the population that the swarm's best points put in
+/// a wrong delay basin (subject 3: truth `stim_max 0.139, delta_eps_lim
+/// 0.0136, tau 0.0634`; commit 1bee24d ended at tau 0.0435, 475 x the cost
+/// at the truth): the delay slices and the smoothing continuation must
+/// bring the fit within 10 % of the cost at the truth.
+#[test]
+fn reflex_subject_in_a_wrong_delay_basin_of_the_swarm_reaches_the_truth() {
+    use collic_control::ControllerKind;
+    use collic_fit::calibrate::population::{Population, PopulationOptions, SUCCESS_RATIO};
+    let mut opts = PopulationOptions::new(ControllerKind::Reflex);
+    opts.only = Some(vec![3]);
+    let pop = Population::new(opts).expect("population");
+    let r = pop.run_subject(3).expect("fit");
+    println!("{}", r.line());
+    assert!(
+        r.ratio <= SUCCESS_RATIO,
+        "cost {} = {} x the cost at the truth",
+        r.cost,
+        r.ratio
+    );
+    for (n, e) in r.names.iter().zip(&r.error_percent) {
+        assert!(e.abs() < 5.0, "{n}: {e:+.2} %");
+    }
+    let stages: Vec<&str> = r.stages.iter().map(|s| s.stage.as_str()).collect();
+    for stage in [
+        "swarm",
+        "delay_slices",
+        "multi_start",
+        "smoothing_continuation",
+        "fine",
+    ] {
+        assert!(stages.contains(&stage), "no {stage} in {stages:?}");
+    }
+}
