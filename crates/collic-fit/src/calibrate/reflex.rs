@@ -284,7 +284,7 @@ const CONTINUATION_STEP: f64 = 0.05;
 /// smoothed fine runs are counted with `evf`'s.
 pub(super) fn polish(ctx: &Ctx<'_>, evf: &Evaluator<'_>, x0: &[f64], c0: f64) -> RefineResult {
     let w = ctx.opts.fine_smoothing;
-    if ctx.smoothing <= 0.0 || !(w > 0.0) || ctx.cancelled() {
+    if ctx.smoothing <= 0.0 || w.is_nan() || w <= 0.0 || ctx.cancelled() {
         return polish_exact(ctx, evf, x0, c0);
     }
     let ev = Evaluator::new(ctx.problem, Fidelity::Fine, ctx.cancel).with_smoothing(w);
