@@ -804,6 +804,12 @@ pub(crate) const SOURCE_FINE: u32 = 1;
 /// Journal source of pass `i`'s corrected search-step model of the output
 /// space mapping: `SOURCE_MAPPED + i`.
 pub(crate) const SOURCE_MAPPED: u32 = 100;
+/// Journal source of the reflex's smoothing-width continuation at its
+/// `k`-th width: `SOURCE_NARROW + k`.
+pub(crate) const SOURCE_NARROW: u32 = 300;
+/// Journal source of the reflex's smoothed fine-step Levenberg–Marquardt
+/// (`fine_smoothing`).
+pub(crate) const SOURCE_FINE_SMOOTHED: u32 = 400;
 /// Journal source of the signals at pass `i`'s anchor of the output space
 /// mapping: `SOURCE_ANCHOR + 2 i` (fine step), `+ 1` (search step).
 pub(crate) const SOURCE_ANCHOR: u32 = 200;

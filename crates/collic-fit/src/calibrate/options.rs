@@ -109,6 +109,17 @@ pub struct CalibrationOptions {
     /// (0: the exact law throughout). The fine phase always uses the exact law.
     #[serde(default)]
     pub smoothing: f64,
+    /// Reflex (with `smoothing > 0`): narrower strain widths of the
+    /// smoothed law, in turn, on which every multi-start result is refined
+    /// (a simplex at the search step) before the exact-law fine stage (a
+    /// continuation in the smoothing width; empty: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub smoothing_continuation: Vec<f64>,
+    /// Reflex (with `smoothing > 0`): strain width of the smoothed law on
+    /// which the fine stage first runs Levenberg–Marquardt at the fine step
+    /// before the exact-law polish (0: none).
+    #[serde(default)]
+    pub fine_smoothing: f64,
     /// Fine-step searches from this many of the best distinct multi-start
     /// results (at least 1; [`LocalMethod::Simplex`] and
     /// [`LocalMethod::LeastSquares`]).
@@ -152,7 +163,11 @@ pub struct CalibrationOptions {
     /// of the slice), and the best slices join the multi-start
     /// candidates. The PD's cost is so sharp in the delay (a basin about
     /// +-10 ms wide) that a swarm can miss the right one; with the delay
-    /// held, the gains' landscape is benign. 0: off.
+    /// held, the gains' landscape is benign. The reflex (smoothed law)
+    /// slices its delay too: at the global phases' width (Levenberg–
+    /// Marquardt; the results join the multi-start pool) and at the first
+    /// `smoothing_continuation` width (the results join the continuation's
+    /// candidates; see `calibrate/reflex.rs`). 0: off.
     #[serde(default)]
     pub delay_slice_width: f64,
     /// See `delay_slice_width`.
@@ -191,9 +206,20 @@ pub const REFLEX_MAX_GENERATIONS: usize = 45;
 pub const REFLEX_START_ITERATIONS: usize = 10;
 /// Strain width of the smoothed reflex in the global phases.
 pub const REFLEX_SMOOTHING: f64 = 3e-3;
+/// Continuation in the smoothing width of a reflex calibration: the
+/// narrower strain widths on which the multi-start results are refined
+/// before the exact-law fine stage.
+pub const REFLEX_SMOOTHING_CONTINUATION: [f64; 1] = [1e-3];
+/// Strain width of the smoothed law of a reflex calibration's fine-step
+/// Levenberg–Marquardt before the exact-law polish.
+pub const REFLEX_FINE_SMOOTHING: f64 = 0.0;
+/// Width of the delay slices of a reflex calibration (s): the multi-start
+/// candidates include, for each slice of the delay's bounds, the smoothed
+/// law's fit of the other parameters with the delay held at its centre.
+pub const REFLEX_DELAY_SLICE: f64 = 0.01;
 /// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
 /// calibration.
-pub const REFLEX_FINE_STARTS: usize = 1;
+pub const REFLEX_FINE_STARTS: usize = 2;
 
 impl Default for CalibrationOptions {
     /// The settings of a smooth controller with a rating objective
@@ -212,6 +238,8 @@ impl Default for CalibrationOptions {
             space_mapping_iterations: 4,
             local_method: LocalMethod::Gradient,
             smoothing: 0.0,
+            smoothing_continuation: vec![],
+            fine_smoothing: 0.0,
             fine_starts: 1,
             polish_tolerance: 1e-7,
             restarts: 0,
@@ -236,8 +264,10 @@ impl CalibrationOptions {
     ///   restart round when the cost stays above three times the trace's
     ///   noise level;
     /// - the on/off `reflex`: a smoothed-reflex swarm (stall test 12
-    ///   generations, at most 45), four multi-start simplex searches on the
-    ///   smoothed law, one exact-law fine simplex followed by a
+    ///   generations, at most 45), delay slices of 10 ms, four multi-start
+    ///   simplex searches on the smoothed law, a continuation to the
+    ///   narrower width 1e-3 (with its own delay slices), two exact-law
+    ///   fine searches from the best distinct candidates, each a simplex followed by a
     ///   Gauss-Newton polish on a stencil-fitted residual model at shrinking
     ///   scales (the exact law's cost jumps as switching instants move
     ///   between integrator stages), no space mapping (the
@@ -251,6 +281,9 @@ impl CalibrationOptions {
             LocalMethod::Simplex | LocalMethod::Pattern => CalibrationOptions {
                 starts: REFLEX_STARTS,
                 smoothing: REFLEX_SMOOTHING,
+                smoothing_continuation: REFLEX_SMOOTHING_CONTINUATION.to_vec(),
+                fine_smoothing: REFLEX_FINE_SMOOTHING,
+                delay_slice_width: REFLEX_DELAY_SLICE,
                 fine_starts: REFLEX_FINE_STARTS,
                 start_iterations: REFLEX_START_ITERATIONS,
                 space_mapping_iterations: 0,

@@ -42,6 +42,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+#[path = "reflex.rs"]
+mod reflex;
+
 /// Weighted mean square of the MSE targets (the cost of a zero signal).
 fn signal_power(problem: &Problem) -> f64 {
     let zeros: Signals = problem
@@ -1282,7 +1285,8 @@ fn legacy_local(
     };
     // Multi-start: local searches at the search step from the best
     // mutually distant points of the whole swarm history, in parallel.
-    let starts = select_starts(generations, &ctx.map, opts.starts, opts.start_radius, &[]);
+    let before_slices = evs.evaluations();
+    let starts = reflex::multi_starts(ctx, generations, stages);
     let before = evs.evaluations();
     let lm_starts = opts.least_squares_starts && evs.has_residuals();
     let coarse_lm = coarse_lm_options(opts);
@@ -1320,6 +1324,16 @@ fn legacy_local(
             mark_start,
         ));
     }
+    // The reflex's smoothing-width continuation (its own stage report).
+    let narrow_start = begin("smoothing_continuation");
+    let pushed = stages.len();
+    let (local, n_narrow) = reflex::narrow(ctx, journal, local, generations, stages);
+    if stages.len() > pushed {
+        if let Some(last) = stages.pop() {
+            stages.push(mark(last, narrow_start));
+        }
+    }
+    let n_local = n_local + n_narrow + before - before_slices;
     if opts.space_mapping_iterations > 0 {
         mark_start = begin("space_mapping");
     }
@@ -1489,7 +1503,7 @@ fn legacy_local(
                 if ctx.cancelled() || fine_runs.iter().any(|r| r.best_cost <= ctx.target) {
                     break;
                 }
-                let run = polish_exact(ctx, evf, x0, c0);
+                let run = reflex::polish(ctx, journal, evf, x0, c0);
                 fine_runs.push(run);
                 if let Some(r) = fine_runs.last() {
                     ctx.report("fine", fine_runs.len(), ctx.total_evaluations(), r);
