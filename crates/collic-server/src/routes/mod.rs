@@ -16,6 +16,7 @@ mod subjects;
 use std::time::Duration;
 
 use axum::extract::DefaultBodyLimit;
+use axum::handler::Handler;
 use axum::http::{header, HeaderValue, Method};
 use axum::middleware;
 use axum::response::IntoResponse;
@@ -30,87 +31,65 @@ use crate::AppState;
 
 pub(crate) use campaigns::settle_job;
 
-fn route_table() -> Vec<(&'static str, Method, MethodRouter<AppState>)> {
+/// One route: path (OpenAPI/axum `{param}` form), method, handler.
+type Route = (&'static str, Method, MethodRouter<AppState>);
+
+/// A `GET` route: the method and the method router come from one place.
+fn get_route<H, T>(path: &'static str, handler: H) -> Route
+where
+    H: Handler<T, AppState>,
+    T: 'static,
+{
+    (path, Method::GET, get(handler))
+}
+
+/// A `POST` route: the method and the method router come from one place.
+fn post_route<H, T>(path: &'static str, handler: H) -> Route
+where
+    H: Handler<T, AppState>,
+    T: 'static,
+{
+    (path, Method::POST, post(handler))
+}
+
+fn route_table() -> Vec<Route> {
     vec![
-        (
-            "/calibrations",
-            Method::POST,
-            post(calibrations::create_calibration),
-        ),
-        (
-            "/calibrations",
-            Method::GET,
-            get(calibrations::list_calibrations),
-        ),
-        (
-            "/calibrations/{id}",
-            Method::GET,
-            get(calibrations::get_calibration),
-        ),
-        (
+        post_route("/calibrations", calibrations::create_calibration),
+        get_route("/calibrations", calibrations::list_calibrations),
+        get_route("/calibrations/{id}", calibrations::get_calibration),
+        get_route(
             "/calibrations/{id}/events",
-            Method::GET,
-            get(calibrations::calibration_events),
+            calibrations::calibration_events,
         ),
-        (
+        get_route(
             "/calibrations/{id}/history",
-            Method::GET,
-            get(calibrations::calibration_history),
+            calibrations::calibration_history,
         ),
-        (
+        post_route(
             "/calibrations/{id}/cancel",
-            Method::POST,
-            post(calibrations::cancel_calibration),
+            calibrations::cancel_calibration,
         ),
-        ("/campaigns", Method::POST, post(campaigns::create_campaign)),
-        ("/campaigns", Method::GET, get(campaigns::list_campaigns)),
-        ("/campaigns/{id}", Method::GET, get(campaigns::get_campaign)),
-        ("/subjects", Method::GET, get(subjects::list_subjects)),
-        ("/subjects/{id}", Method::GET, get(subjects::get_subject)),
-        (
-            "/parameter-sets",
-            Method::GET,
-            get(parameter_sets::list_parameter_sets),
-        ),
-        (
-            "/parameter-sets",
-            Method::POST,
-            post(parameter_sets::import_parameter_set),
-        ),
-        (
-            "/parameter-sets/{id}",
-            Method::GET,
-            get(parameter_sets::get_parameter_set),
-        ),
-        (
-            "/clusters",
-            Method::POST,
-            post(clusters::create_cluster_run),
-        ),
-        ("/clusters", Method::GET, get(clusters::list_cluster_runs)),
-        ("/clusters/export", Method::GET, get(clusters::export_fleet)),
-        (
-            "/clusters/{id}",
-            Method::GET,
-            get(clusters::get_cluster_run),
-        ),
-        (
-            "/fleet-simulations",
-            Method::GET,
-            get(clusters::list_fleet_simulations),
-        ),
-        (
-            "/fleet-simulations/{id}",
-            Method::GET,
-            get(clusters::get_fleet_simulation),
-        ),
-        ("/models", Method::GET, get(catalog::list_models)),
-        ("/scenarios", Method::GET, get(catalog::list_scenarios)),
-        ("/controllers", Method::GET, get(catalog::list_controllers)),
-        ("/simulations", Method::POST, post(simulations::simulate)),
-        ("/healthz", Method::GET, get(operations::healthz)),
-        ("/metrics", Method::GET, get(operations::metrics)),
-        ("/openapi.json", Method::GET, get(operations::openapi)),
+        post_route("/campaigns", campaigns::create_campaign),
+        get_route("/campaigns", campaigns::list_campaigns),
+        get_route("/campaigns/{id}", campaigns::get_campaign),
+        get_route("/subjects", subjects::list_subjects),
+        get_route("/subjects/{id}", subjects::get_subject),
+        get_route("/parameter-sets", parameter_sets::list_parameter_sets),
+        post_route("/parameter-sets", parameter_sets::import_parameter_set),
+        get_route("/parameter-sets/{id}", parameter_sets::get_parameter_set),
+        post_route("/clusters", clusters::create_cluster_run),
+        get_route("/clusters", clusters::list_cluster_runs),
+        get_route("/clusters/export", clusters::export_fleet),
+        get_route("/clusters/{id}", clusters::get_cluster_run),
+        get_route("/fleet-simulations", clusters::list_fleet_simulations),
+        get_route("/fleet-simulations/{id}", clusters::get_fleet_simulation),
+        get_route("/models", catalog::list_models),
+        get_route("/scenarios", catalog::list_scenarios),
+        get_route("/controllers", catalog::list_controllers),
+        post_route("/simulations", simulations::simulate),
+        get_route("/healthz", operations::healthz),
+        get_route("/metrics", operations::metrics),
+        get_route("/openapi.json", operations::openapi),
     ]
 }
 
