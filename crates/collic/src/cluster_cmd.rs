@@ -168,11 +168,7 @@ pub fn run(a: ClusterArgs) -> Result<ExitCode> {
     if !a.db.exists() {
         bail!("--db: {} does not exist", a.db.display());
     }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("tokio runtime")?;
-    let sets = rt.block_on(async {
+    let sets = crate::store_cmd::block_on(async {
         let store = Store::open(&a.db).await?;
         store
             .parameter_sets_matching(&ParameterSetQuery {
@@ -183,7 +179,7 @@ pub fn run(a: ClusterArgs) -> Result<ExitCode> {
                 ..Default::default()
             })
             .await
-    })?;
+    })??;
     let stored: Vec<SetValues> = sets
         .iter()
         .map(|s| SetValues {

@@ -571,13 +571,8 @@ fn simulate_fleet(a: &FleetSimulateArgs) -> Result<ExitCode> {
         false
     };
     if let Some(db) = &a.db {
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .build()
-            .context("tokio runtime")?;
-        let stored = rt
-            .block_on(async {
-                let store = collic_store::Store::connect(db).await?;
+        let stored =
+            crate::store_cmd::with_store(db, "storing the fleet simulation", async |store| {
                 store
                     .insert_fleet_simulation(&collic_store::NewFleetSimulation {
                         cluster_run_id: first.cluster_run.clone(),
@@ -587,8 +582,7 @@ fn simulate_fleet(a: &FleetSimulateArgs) -> Result<ExitCode> {
                         summary: summary.clone(),
                     })
                     .await
-            })
-            .with_context(|| format!("--db {db}: storing the fleet simulation"))?;
+            })?;
         eprintln!("stored as fleet simulation {} in {db}", stored.id);
     }
     let p = metric_stats

@@ -12,6 +12,7 @@ mod fleet_cmd;
 mod http;
 mod inputs;
 mod runner;
+mod store_cmd;
 mod validate_cmd;
 
 fn main() -> std::process::ExitCode {

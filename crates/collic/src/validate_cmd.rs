@@ -427,19 +427,12 @@ fn stored_set(
 /// Store `(subject, set)` pairs in the database `db` (created and migrated
 /// when new), one import per set.
 fn store_sets(db: &str, sets: &[(String, collic_store::NewParameterSet)]) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("tokio runtime")?;
-    rt.block_on(async {
-        let store = collic_store::Store::connect(db).await?;
+    crate::store_cmd::with_store(db, "storing the parameter sets", async |store| {
         for (subject, set) in sets {
             store.import_parameter_set(Some(subject), set).await?;
         }
-        store.close().await;
-        Ok::<_, collic_store::StoreError>(())
-    })
-    .with_context(|| format!("--db {db}: storing the parameter sets"))?;
+        Ok(())
+    })?;
     eprintln!("stored {} parameter sets in {db}", sets.len());
     Ok(())
 }
