@@ -141,24 +141,34 @@ impl<'de> Deserialize<'de> for ScenarioSpec {
     }
 }
 
-/// Parses `name=value` pairs separated by commas.
+/// Parses one `name=value` item: the trimmed name, not empty, and a finite
+/// value. The error names the item (`` `item`: what is wrong ``); the caller
+/// puts the flag or the field in front. The one parser of assignments: the
+/// scenario parameters of a request and the command line's `--param`,
+/// `--set`, `--start`, `--channels` go through it.
+pub fn parse_assignment(item: &str) -> Result<(&str, f64), String> {
+    let (k, v) = item
+        .split_once('=')
+        .ok_or_else(|| format!("`{item}`: expected NAME=VALUE"))?;
+    let (k, v) = (k.trim(), v.trim());
+    if k.is_empty() {
+        return Err(format!("`{item}`: the name is empty"));
+    }
+    let x: f64 = v
+        .parse()
+        .map_err(|_| format!("`{item}`: `{v}` is not a number"))?;
+    if !x.is_finite() {
+        return Err(format!("`{item}`: `{k}` = {v} is not a finite number"));
+    }
+    Ok((k, x))
+}
+
+/// Parses `name=value` pairs separated by commas (see [`parse_assignment`]);
+/// a name given twice is an error. Errors name `field`.
 pub fn parse_assignments(text: &str, field: &str) -> Result<BTreeMap<String, f64>, FieldError> {
     let mut out = BTreeMap::new();
     for kv in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let (k, v) = kv
-            .split_once('=')
-            .ok_or_else(|| FieldError::new(field, format!("`{kv}`: expected NAME=VALUE")))?;
-        let (k, v) = (k.trim(), v.trim());
-        let x: f64 = v
-            .parse()
-            .ok()
-            .filter(|x: &f64| x.is_finite())
-            .ok_or_else(|| {
-                FieldError::new(field, format!("`{kv}`: `{v}` is not a finite number"))
-            })?;
-        if k.is_empty() {
-            return Err(FieldError::new(field, format!("`{kv}`: the name is empty")));
-        }
+        let (k, x) = parse_assignment(kv).map_err(|e| FieldError::new(field, e))?;
         if out.insert(k.to_string(), x).is_some() {
             return Err(FieldError::new(field, format!("`{k}` is given twice")));
         }

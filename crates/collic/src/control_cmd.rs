@@ -173,28 +173,8 @@ pub struct SimulateArgs {
 /// Parse `NAME=VALUE` pairs (repeatable; each may also be a
 /// comma-separated list) into a map; `what` names the flag in errors.
 pub fn parse_params(items: &[String], what: &str) -> Result<BTreeMap<String, f64>> {
-    let mut out = BTreeMap::new();
-    for item in items {
-        for kv in item.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-            let (k, v) = kv
-                .split_once('=')
-                .with_context(|| format!("{what} `{kv}`: expected NAME=VALUE"))?;
-            let (k, v) = (k.trim(), v.trim());
-            if k.is_empty() {
-                bail!("{what} `{kv}`: the name is empty");
-            }
-            let x: f64 = v
-                .parse()
-                .map_err(|_| anyhow::anyhow!("{what} `{kv}`: `{v}` is not a number"))?;
-            if !x.is_finite() {
-                bail!("{what} `{kv}`: parameter `{k}` = {v} is not a finite number");
-            }
-            if out.insert(k.to_string(), x).is_some() {
-                bail!("{what}: parameter `{k}` is given twice");
-            }
-        }
-    }
-    Ok(out)
+    collic_control::request::parse_assignments(&items.join(","), what)
+        .map_err(|e| anyhow::anyhow!("{} {}", e.field, e.reason))
 }
 
 fn parse_controller(name: &str) -> Result<ControllerKind> {

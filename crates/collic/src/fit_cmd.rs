@@ -220,19 +220,11 @@ pub fn run_rate(args: RateArgs) -> Result<ExitCode> {
     }
 }
 
-/// Parse `name=value`.
+/// Parse one `name=value` (a finite value; errors name `what` and the item).
 pub fn parse_assignment(s: &str, what: &str) -> Result<(String, f64)> {
-    let (k, v) = s
-        .split_once('=')
-        .with_context(|| format!("{what} `{s}`: expected name=value"))?;
-    let x: f64 = v
-        .trim()
-        .parse()
-        .with_context(|| format!("{what} `{s}`: `{v}` is not a number"))?;
-    if !x.is_finite() {
-        bail!("{what} `{s}`: {x} is not finite");
-    }
-    Ok((k.trim().to_string(), x))
+    collic_control::request::parse_assignment(s)
+        .map(|(k, x)| (k.to_string(), x))
+        .map_err(|e| anyhow::anyhow!("{what} {e}"))
 }
 
 /// The request field's flag, for error messages.
