@@ -1,79 +1,14 @@
 //! The product service end to end: `collic serve` with the real collic-fit
 //! runner, a synthesised trace POSTed over HTTP, the job polled to its result.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
+mod support;
+
+use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn http(addr: &str, method: &str, path: &str, body: &str) -> (u16, String) {
-    http_bytes(addr, method, path, "application/json", body.as_bytes())
-}
-
-fn http_bytes(addr: &str, method: &str, path: &str, ctype: &str, body: &[u8]) -> (u16, String) {
-    let (status, _, body) = http_full(addr, method, path, ctype, body);
-    (status, body)
-}
-
-/// Status, response content type and body.
-fn http_full(
-    addr: &str,
-    method: &str,
-    path: &str,
-    ctype: &str,
-    body: &[u8],
-) -> (u16, String, String) {
-    let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(30))).ok();
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: {ctype}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).expect("write");
-    s.write_all(body).expect("write");
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).expect("read");
-    let status = resp
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let (head, body) = resp.split_once("\r\n\r\n").unwrap_or((&resp, ""));
-    let response_type = head
-        .lines()
-        .find_map(|l| {
-            let (k, v) = l.split_once(':')?;
-            k.eq_ignore_ascii_case("content-type")
-                .then(|| v.trim().to_string())
-        })
-        .unwrap_or_default();
-    let body = body.to_string();
-    // de-chunk if needed
-    let body = if resp
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        let mut out = String::new();
-        let mut rest = body.as_str();
-        while let Some((len, tail)) = rest.split_once("\r\n") {
-            let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
-            if n == 0 || tail.len() < n {
-                break;
-            }
-            out.push_str(&tail[..n]);
-            rest = tail[n..].trim_start_matches("\r\n");
-        }
-        out
-    } else {
-        body
-    };
-    (status, response_type, body)
-}
+use support::{addr_of, http_bytes, http_full, http_text, root, wait_final, Proc};
 
 #[test]
 fn serve_fits_a_posted_trace_with_the_real_runner() {
@@ -100,20 +35,22 @@ fn serve_fits_a_posted_trace_with_the_real_runner() {
         .status()
         .unwrap();
     assert!(st.success());
-    let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
-        .current_dir(root())
-        .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--db"])
-        .arg(dir.join("collic.db"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = Proc(
+        Command::new(env!("CARGO_BIN_EXE_collic"))
+            .current_dir(root())
+            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--db"])
+            .arg(dir.join("collic.db"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
+    BufReader::new(child.0.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    let addr = line.trim().rsplit("http://").next().unwrap().to_string();
-    let (code, body) = http(&addr, "GET", "/healthz", "");
+    let addr = addr_of(&line);
+    let (code, body) = http_text(&addr, "GET", "/healthz", "");
     assert_eq!(code, 200, "{body}");
     let csv_text = std::fs::read_to_string(&trace).unwrap();
     let cfg = serde_json::json!({
@@ -121,12 +58,9 @@ fn serve_fits_a_posted_trace_with_the_real_runner() {
         "optimiser": {"swarm_size": 20, "generations": 20, "refine": true},
         "trace": {"format": "csv", "content": csv_text}
     });
-    let (code, body) = http(&addr, "POST", "/calibrations", &cfg.to_string());
+    let (code, body) = http_text(&addr, "POST", "/calibrations", &cfg.to_string());
     assert_eq!(code, 202, "{body}");
-    let id = serde_json::from_str::<serde_json::Value>(&body).unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let id = job_id(&body);
 
     // The same trace as a C3D file: sled and head markers in a lab frame
     // (the platform translates 1 m ahead of the lab origin).
@@ -181,10 +115,7 @@ fn serve_fits_a_posted_trace_with_the_real_runner() {
         &multipart(&c3d_config("HEAD")),
     );
     assert_eq!(code, 202, "{body}");
-    let c3d_id = serde_json::from_str::<serde_json::Value>(&body).unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let c3d_id = job_id(&body);
 
     // An inline scenario (the built-in one, sent as an object) with a small budget.
     let inline = serde_json::to_value(
@@ -200,7 +131,7 @@ fn serve_fits_a_posted_trace_with_the_real_runner() {
             "trace": {"format": "csv", "content": csv_text}
         })
     };
-    let (code, body) = http(
+    let (code, body) = http_text(
         &addr,
         "POST",
         "/calibrations",
@@ -208,47 +139,28 @@ fn serve_fits_a_posted_trace_with_the_real_runner() {
     );
     assert_eq!(code, 422, "{body}");
     assert!(body.contains("scenario/duration"), "{body}");
-    let (code, body) = http(
+    let (code, body) = http_text(
         &addr,
         "POST",
         "/calibrations",
         &inline_cfg(&inline).to_string(),
     );
     assert_eq!(code, 202, "{body}");
-    let inline_id = serde_json::from_str::<serde_json::Value>(&body).unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let inline_id = job_id(&body);
 
     // a bad request is a 4xx problem, not a 500
-    let (code, body) = http(
+    let (code, body) = http_text(
         &addr,
         "POST",
         "/calibrations",
         r#"{"subject":"x","controller":"nope"}"#,
     );
     assert!((400..500).contains(&code), "{code} {body}");
-    let wait = |id: &str| {
-        let t0 = Instant::now();
-        loop {
-            let (_, b) = http(&addr, "GET", &format!("/calibrations/{id}"), "");
-            let j: serde_json::Value = serde_json::from_str(&b).unwrap_or_default();
-            let s = j["status"].as_str().unwrap_or("").to_string();
-            if s != "queued" && s != "running" {
-                break j;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(400),
-                "job did not finish: {j}"
-            );
-            std::thread::sleep(Duration::from_millis(500));
-        }
-    };
+    let wait = |id: &str| wait_final(&addr, id, Duration::from_secs(400));
     let job = wait(&id);
     let c3d_job = wait(&c3d_id);
     let inline_job = wait(&inline_id);
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(child);
     std::fs::remove_dir_all(&dir).ok();
     for job in [&job, &c3d_job] {
         assert_eq!(job["status"], "succeeded", "{job}");
@@ -293,7 +205,7 @@ fn empty_dir(tag: &str) -> PathBuf {
 
 /// `collic serve` started in `dir`; returns the child and its address. Its
 /// stderr goes to `dir/serve.log`.
-fn serve_in(dir: &std::path::Path) -> (std::process::Child, String) {
+fn serve_in(dir: &std::path::Path) -> (Proc, String) {
     let log = std::fs::File::create(dir.join("serve.log")).unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_collic"))
         .current_dir(dir)
@@ -315,8 +227,7 @@ fn serve_in(dir: &std::path::Path) -> (std::process::Child, String) {
     BufReader::new(child.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    let addr = line.trim().rsplit("http://").next().unwrap().to_string();
-    (child, addr)
+    (Proc(child), addr_of(&line))
 }
 
 /// The demo trace of `collic demo` (DiL braking, PD Table 1, 0.5 mm noise).
@@ -365,20 +276,9 @@ fn multipart(parts: &[(&str, Option<&str>, &str, &[u8])]) -> Vec<u8> {
 
 const MULTIPART: &str = "multipart/form-data; boundary=XyZ";
 
-fn wait_final(addr: &str, id: &str) -> serde_json::Value {
-    let t0 = Instant::now();
-    loop {
-        let (_, b) = http(addr, "GET", &format!("/calibrations/{id}"), "");
-        let j: serde_json::Value = serde_json::from_str(&b).unwrap_or_default();
-        if !matches!(j["status"].as_str(), Some("queued" | "running")) {
-            return j;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "job did not finish: {j}"
-        );
-        std::thread::sleep(Duration::from_millis(300));
-    }
+/// The job `id` once it has ended (at most 600 s).
+fn wait_done(addr: &str, id: &str) -> serde_json::Value {
+    wait_final(addr, id, Duration::from_secs(600))
 }
 
 fn job_id(body: &str) -> String {
@@ -427,7 +327,7 @@ fn serve_from_an_empty_folder_rejects_bad_requests_and_calibrates_the_demo_trace
     use serde_json::{json, Value};
     let dir = empty_dir("empty-serve");
     let csv = demo_trace(&dir);
-    let (mut child, addr) = serve_in(&dir);
+    let (server, addr) = serve_in(&dir);
     let good = json!({
         "subject": "demo", "controller": "pd", "scenario": "dil-braking", "seed": 4,
         "optimiser": {"swarm_size": 4, "generations": 2, "refine_iterations": 2},
@@ -1078,24 +978,24 @@ fn serve_from_an_empty_folder_rejects_bad_requests_and_calibrates_the_demo_trace
         cases.len(),
         failures.join("\n")
     );
-    let (code, body) = http(&addr, "GET", "/healthz", "");
+    let (code, body) = http_text(&addr, "GET", "/healthz", "");
     assert_eq!(code, 200, "{body}");
-    let (_, metrics) = http(&addr, "GET", "/metrics", "");
+    let (_, metrics) = http_text(&addr, "GET", "/metrics", "");
     assert!(
         !metrics.contains("status=\"5"),
         "a 5xx was recorded:\n{metrics}"
     );
 
     // Nothing was queued by the bad requests; the demo trace calibrates.
-    let (_, list) = http(&addr, "GET", "/calibrations", "");
+    let (_, list) = http_text(&addr, "GET", "/calibrations", "");
     assert_eq!(
         serde_json::from_str::<Value>(&list).unwrap()["total"],
         0,
         "{list}"
     );
-    let (code, body) = http(&addr, "POST", "/calibrations", &good.to_string());
+    let (code, body) = http_text(&addr, "POST", "/calibrations", &good.to_string());
     assert_eq!(code, 202, "{body}");
-    let job = wait_final(&addr, &job_id(&body));
+    let job = wait_done(&addr, &job_id(&body));
     assert_eq!(job["status"], "succeeded", "{job}");
     assert_eq!(job["result"]["model_id"], "hyoid-1.2");
 
@@ -1127,7 +1027,7 @@ fn serve_from_an_empty_folder_rejects_bad_requests_and_calibrates_the_demo_trace
             collic_store::Submitted::Created(j) | collic_store::Submitted::Existing(j) => j.id,
         }
     });
-    let failed = wait_final(&addr, &bad_job);
+    let failed = wait_done(&addr, &bad_job);
     let error = failed["error"].to_string();
     assert_eq!(failed["status"], "failed", "{failed}");
     assert!(error.contains("trace"), "{failed}");
@@ -1138,7 +1038,7 @@ fn serve_from_an_empty_folder_rejects_bad_requests_and_calibrates_the_demo_trace
     );
 
     // POST /simulations = `collic simulate --scenario` to 1e-9.
-    let (code, body) = http(&addr, "POST", "/simulations", &sim.to_string());
+    let (code, body) = http_text(&addr, "POST", "/simulations", &sim.to_string());
     assert_eq!(code, 200, "{body}");
     let served: Value = serde_json::from_str(&body).unwrap();
     collic_in(
@@ -1173,8 +1073,7 @@ fn serve_from_an_empty_folder_rejects_bad_requests_and_calibrates_the_demo_trace
     }
     assert!(worst <= 1e-9, "largest difference {worst}");
 
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(server);
     let log = std::fs::read_to_string(dir.join("serve.log")).unwrap();
     assert!(
         log.contains("models: hyoid-1.2")
@@ -1265,7 +1164,7 @@ fn the_same_request_fits_the_same_through_library_cli_json_and_multipart() {
         .collect();
     assert_eq!(bits(cli_fit), lib, "CLI vs library");
     // HTTP: JSON and multipart
-    let (mut child, addr) = serve_in(&dir);
+    let (server, addr) = serve_in(&dir);
     let config = json!({
         "subject": "same", "controller": "pd", "scenario": "dil-braking", "seed": 5, "optimiser": optimiser,
         "free": ["k_p"], "fixed": {"k_d": 0.05, "tau": 0.1032},
@@ -1275,7 +1174,7 @@ fn the_same_request_fits_the_same_through_library_cli_json_and_multipart() {
         "/trace",
         json!({"format": "csv", "content": csv}),
     );
-    let (code, b) = http(&addr, "POST", "/calibrations", &body.to_string());
+    let (code, b) = http_text(&addr, "POST", "/calibrations", &body.to_string());
     assert_eq!(code, 202, "{b}");
     let json_job = job_id(&b);
     let mp = multipart(&[
@@ -1291,7 +1190,7 @@ fn the_same_request_fits_the_same_through_library_cli_json_and_multipart() {
     assert_eq!(code, 202, "{b}");
     let mp_job = job_id(&b);
     for (how, id) in [("JSON", json_job), ("multipart", mp_job)] {
-        let job = wait_final(&addr, &id);
+        let job = wait_done(&addr, &id);
         assert_eq!(job["status"], "succeeded", "{how}: {job}");
         let got: Vec<(String, f64)> = job["result"]["parameters"]
             .as_object()
@@ -1301,8 +1200,7 @@ fn the_same_request_fits_the_same_through_library_cli_json_and_multipart() {
             .collect();
         assert_eq!(bits(got), lib, "{how} vs library");
     }
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(server);
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -1412,7 +1310,7 @@ fn serve_fits_an_uploaded_nbdl_run_file_and_refuses_a_broken_one() {
         .unwrap();
     let fit = collic_fit::calibrate(&p.problem, &p.options, None, None).unwrap();
 
-    let (mut child, addr) = serve_in(&dir);
+    let (server, addr) = serve_in(&dir);
     let post = |file: &[u8]| {
         let mp = multipart(&[
             (
@@ -1427,7 +1325,7 @@ fn serve_fits_an_uploaded_nbdl_run_file_and_refuses_a_broken_one() {
     };
     let (code, _, b) = post(&bytes);
     assert_eq!(code, 202, "{b}");
-    let job = wait_final(&addr, &job_id(&b));
+    let job = wait_done(&addr, &job_id(&b));
     assert_eq!(job["status"], "succeeded", "{job}");
     for f in &fit.fitted {
         let got = job["result"]["parameters"][&f.name]
@@ -1439,7 +1337,7 @@ fn serve_fits_an_uploaded_nbdl_run_file_and_refuses_a_broken_one() {
         job.to_string().contains("hyoid-1.2-nbdl"),
         "an nbdl-frontal upload runs on the NBDL model variant: {job}"
     );
-    let (_, list_before) = http(&addr, "GET", "/calibrations", "");
+    let (_, list_before) = http_text(&addr, "GET", "/calibrations", "");
 
     // A NaN in a data row, and a file without its head rotation column.
     let text = String::from_utf8(bytes.clone()).unwrap();
@@ -1482,9 +1380,8 @@ fn serve_fits_an_uploaded_nbdl_run_file_and_refuses_a_broken_one() {
             "{what}: the problem names trace/{column}: {b}"
         );
     }
-    let (_, list_after) = http(&addr, "GET", "/calibrations", "");
+    let (_, list_after) = http_text(&addr, "GET", "/calibrations", "");
     assert_eq!(list_before, list_after, "a refused upload stores nothing");
-    let _ = child.kill();
-    let _ = child.wait();
+    drop(server);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -56,17 +56,24 @@ pub fn addr_of(line: &str) -> String {
         .to_string()
 }
 
-/// One request with a JSON body (`Connection: close`): status and body
-/// text (a chunked body decoded).
-pub fn http_text(addr: &str, method: &str, path: &str, body: &str) -> (u16, String) {
+/// One request (`Connection: close`) with a body of content type `ctype`:
+/// status, the response's content type and body text (a chunked body
+/// decoded).
+pub fn http_full(
+    addr: &str,
+    method: &str,
+    path: &str,
+    ctype: &str,
+    body: &[u8],
+) -> (u16, String, String) {
     let mut s = TcpStream::connect(addr).expect("connect");
     s.set_read_timeout(Some(Duration::from_secs(60))).ok();
     let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: {ctype}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
     s.write_all(head.as_bytes()).expect("write");
-    s.write_all(body.as_bytes()).expect("write");
+    s.write_all(body).expect("write");
     let mut resp = String::new();
     s.read_to_string(&mut resp).expect("read");
     let status = resp
@@ -75,6 +82,14 @@ pub fn http_text(addr: &str, method: &str, path: &str, body: &str) -> (u16, Stri
         .and_then(|c| c.parse().ok())
         .unwrap_or(0);
     let (head, body) = resp.split_once("\r\n\r\n").unwrap_or((resp.as_str(), ""));
+    let response_type = head
+        .lines()
+        .find_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            k.eq_ignore_ascii_case("content-type")
+                .then(|| v.trim().to_string())
+        })
+        .unwrap_or_default();
     let body = if head
         .to_ascii_lowercase()
         .contains("transfer-encoding: chunked")
@@ -93,7 +108,18 @@ pub fn http_text(addr: &str, method: &str, path: &str, body: &str) -> (u16, Stri
     } else {
         body.to_string()
     };
+    (status, response_type, body)
+}
+
+/// [`http_full`] without the response's content type.
+pub fn http_bytes(addr: &str, method: &str, path: &str, ctype: &str, body: &[u8]) -> (u16, String) {
+    let (status, _, body) = http_full(addr, method, path, ctype, body);
     (status, body)
+}
+
+/// One request with a JSON body: status and body text.
+pub fn http_text(addr: &str, method: &str, path: &str, body: &str) -> (u16, String) {
+    http_bytes(addr, method, path, "application/json", body.as_bytes())
 }
 
 /// [`http_text`] with the body parsed as JSON (`Null` when it is not).
