@@ -236,6 +236,43 @@ fn count(c: &[Option<f64>]) -> usize {
     c.iter().filter(|v| v.is_some()).count()
 }
 
+/// What the local solvers share for their start and their result: the
+/// bounds, the best point so far with its cost, and the log.
+trait LocalSearch: Sized {
+    /// The bounds, the best point (unit-cube coordinates) and its cost.
+    fn best(&self) -> (&Bounds, &[f64], f64);
+
+    /// The log of the search.
+    fn log_mut(&mut self) -> &mut LocalLog;
+
+    /// The start (iteration 0, at the best point, step length `step`), and
+    /// `stop` when the search ends there.
+    fn start(
+        &mut self,
+        problem: &mut Problem<Oracle<'_>>,
+        state: LocalState,
+        step: f64,
+        stop: Option<Stop>,
+    ) -> Result<(LocalState, Option<KV>), Error> {
+        let o = oracle(problem)?;
+        let (bounds, z, fz) = self.best();
+        let x = bounds.from_unit(z);
+        let log = self.log_mut();
+        log.push(o, 0, x.clone(), fz, f64::NAN, step);
+        if stop.is_some() {
+            log.stop = stop;
+        }
+        Ok((state.param(x).cost(fz), None))
+    }
+
+    /// The result of the finished search.
+    fn into_result(mut self, state: &LocalState) -> RefineResult {
+        let log = std::mem::take(self.log_mut());
+        let (bounds, z, fz) = self.best();
+        log.result(bounds, z, fz, state)
+    }
+}
+
 /// Projected BFGS in the unit-cube coordinates of the bounds: parameters
 /// at a bound whose gradient points outwards are held (active set); the
 /// search direction is the BFGS direction on the free ones (steepest
@@ -274,6 +311,15 @@ impl Bfgs {
     }
 }
 
+impl LocalSearch for Bfgs {
+    fn best(&self) -> (&Bounds, &[f64], f64) {
+        (&self.bounds, &self.z, self.fz)
+    }
+    fn log_mut(&mut self) -> &mut LocalLog {
+        &mut self.log
+    }
+}
+
 impl<'a> Solver<Oracle<'a>, LocalState> for Bfgs {
     fn name(&self) -> &str {
         "collic projected BFGS"
@@ -284,13 +330,8 @@ impl<'a> Solver<Oracle<'a>, LocalState> for Bfgs {
         problem: &mut Problem<Oracle<'a>>,
         state: LocalState,
     ) -> Result<(LocalState, Option<KV>), Error> {
-        let o = oracle(problem)?;
-        let x = self.bounds.from_unit(&self.z);
-        self.log.push(o, 0, x.clone(), self.fz, f64::NAN, 0.0);
-        if self.opts.max_iterations == 0 {
-            self.log.stop = Some(Stop::Disabled);
-        }
-        Ok((state.param(x).cost(self.fz), None))
+        let stop = (self.opts.max_iterations == 0).then_some(Stop::Disabled);
+        self.start(problem, state, 0.0, stop)
     }
 
     fn next_iter(
@@ -450,24 +491,19 @@ pub fn refine(
         bounds,
         x0,
         f0,
-        |s: Bfgs, st| {
-            let (z, fz) = (s.z.clone(), s.fz);
-            s.log.result(&s.bounds, &z, fz, &st)
-        },
     )
 }
 
 /// The result of a run, or the start point when the Executor failed
 /// (which our solvers only do when the problem was taken out).
-fn finish<S>(
+fn finish<S: LocalSearch>(
     r: Result<(S, LocalState), FitError>,
     bounds: &Bounds,
     x0: &[f64],
     f0: f64,
-    result: impl FnOnce(S, LocalState) -> RefineResult,
 ) -> RefineResult {
     match r {
-        Ok((s, st)) => result(s, st),
+        Ok((s, st)) => s.into_result(&st),
         Err(_) => RefineResult {
             best: bounds.from_unit(&bounds.to_unit(x0)),
             best_cost: f0,
@@ -509,6 +545,15 @@ impl Compass {
     }
 }
 
+impl LocalSearch for Compass {
+    fn best(&self) -> (&Bounds, &[f64], f64) {
+        (&self.bounds, &self.z, self.fz)
+    }
+    fn log_mut(&mut self) -> &mut LocalLog {
+        &mut self.log
+    }
+}
+
 impl<'a> Solver<Oracle<'a>, LocalState> for Compass {
     fn name(&self) -> &str {
         "collic compass search"
@@ -519,13 +564,8 @@ impl<'a> Solver<Oracle<'a>, LocalState> for Compass {
         problem: &mut Problem<Oracle<'a>>,
         state: LocalState,
     ) -> Result<(LocalState, Option<KV>), Error> {
-        let o = oracle(problem)?;
-        let x = self.bounds.from_unit(&self.z);
-        self.log.push(o, 0, x.clone(), self.fz, f64::NAN, self.step);
-        if self.step < self.min_step {
-            self.log.stop = Some(Stop::FunctionTolerance);
-        }
-        Ok((state.param(x).cost(self.fz), None))
+        let stop = (self.step < self.min_step).then_some(Stop::FunctionTolerance);
+        self.start(problem, state, self.step, stop)
     }
 
     fn next_iter(
@@ -601,10 +641,6 @@ pub fn pattern_search(
         bounds,
         x0,
         f0,
-        |s: Compass, st| {
-            let (z, fz) = (s.z.clone(), s.fz);
-            s.log.result(&s.bounds, &z, fz, &st)
-        },
     )
 }
 
@@ -732,6 +768,15 @@ impl NelderMead {
     }
 }
 
+impl LocalSearch for NelderMead {
+    fn best(&self) -> (&Bounds, &[f64], f64) {
+        (&self.bounds, &self.best_z, self.best_f)
+    }
+    fn log_mut(&mut self) -> &mut LocalLog {
+        &mut self.log
+    }
+}
+
 impl<'a> Solver<Oracle<'a>, LocalState> for NelderMead {
     fn name(&self) -> &str {
         "collic bounded Nelder-Mead"
@@ -742,14 +787,8 @@ impl<'a> Solver<Oracle<'a>, LocalState> for NelderMead {
         problem: &mut Problem<Oracle<'a>>,
         state: LocalState,
     ) -> Result<(LocalState, Option<KV>), Error> {
-        let o = oracle(problem)?;
-        let x = self.bounds.from_unit(&self.best_z);
-        self.log
-            .push(o, 0, x.clone(), self.best_f, f64::NAN, self.size);
-        if self.best_f <= self.target {
-            self.log.stop = Some(Stop::TargetCost);
-        }
-        Ok((state.param(x).cost(self.best_f), None))
+        let stop = (self.best_f <= self.target).then_some(Stop::TargetCost);
+        self.start(problem, state, self.size, stop)
     }
 
     fn next_iter(
@@ -867,9 +906,5 @@ pub fn nelder_mead(
         bounds,
         x0,
         f0,
-        |s: NelderMead, st| {
-            let (z, fz) = (s.best_z.clone(), s.best_f);
-            s.log.result(&s.bounds, &z, fz, &st)
-        },
     )
 }
