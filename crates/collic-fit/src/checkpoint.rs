@@ -33,8 +33,9 @@
 //! known from the batch's start: a diverged simulation in them before the
 //! kill is not counted.)
 //!
-//! The other local methods (the reflex's multi-start simplex searches,
-//! its exact-law simplex and Gauss-Newton polish; the rating objectives'
+//! The other local methods (the reflex's delay slices and multi-start
+//! simplex searches, its smoothing-width continuation, its exact-law
+//! simplex and Gauss-Newton polish; the rating objectives'
 //! BFGS searches and output space mapping) and the finite-difference
 //! Hessian after them keep a [`Journal`]: every simulation (evaluator,
 //! point, outcome) is recorded and a [`Stage::Journal`] checkpoint is

@@ -416,7 +416,12 @@ fn reflex_fit_resumes_inside_its_simplex_and_polish() {
             "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
             "trace": {"name": "t.csv"},
         }),
-        &["multi_start", "smoothing_continuation", "fine", "uncertainty"],
+        &[
+            "multi_start",
+            "smoothing_continuation",
+            "fine",
+            "uncertainty",
+        ],
     );
 }
 

@@ -21,11 +21,11 @@ use super::{
     select_starts, Ctx, Evaluator, Fidelity, RefineResult, StageReport,
 };
 use crate::checkpoint::{Journal, SOURCE_FINE_SMOOTHED, SOURCE_NARROW};
-use std::sync::Arc;
 use crate::optim::{
     levenberg_marquardt, nelder_mead, BatchCost, Generation, LmOptions, Sliced, Stop,
 };
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// The multi-start points of a reflex calibration: the best mutually
 /// distant points of the swarm history, joined (with a smoothed law and
