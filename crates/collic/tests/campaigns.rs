@@ -17,7 +17,6 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{ParameterSetFilter, Store};
 use serde_json::{json, Value};
 use support::{addr_of, http, root, wait_final, Proc};
@@ -77,25 +76,7 @@ fn scaled(csv: &str, f: f64) -> String {
 
 #[test]
 fn campaign_of_20_traces_x_2_controllers_on_postgres_with_two_workers() {
-    if scratch::skip_postgres() {
-        println!("SKIP: COLLIC_SKIP_POSTGRES=1");
-        return;
-    }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    let db = rt.block_on(ScratchDatabase::create()).unwrap_or_else(|e| {
-        panic!(
-            "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
-            scratch::admin_url()
-        )
-    });
-    let result = std::panic::catch_unwind(|| scenario(&rt, &db.url));
-    rt.block_on(db.drop_database()).expect("drop database");
-    if let Err(panic) = result {
-        std::panic::resume_unwind(panic);
-    }
+    support::on_scratch_postgres(scenario);
 }
 
 fn scenario(rt: &tokio::runtime::Runtime, url: &str) {

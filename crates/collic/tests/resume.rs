@@ -13,7 +13,6 @@ mod support;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{JobStatus, Store};
 use serde_json::{json, Value};
 use support::{addr_of, http, root, wait_final, Proc};
@@ -164,27 +163,12 @@ fn killed_worker_resumes_from_checkpoint_on_sqlite() {
 
 #[test]
 fn killed_worker_resumes_from_checkpoint_on_postgres_with_two_workers() {
-    if scratch::skip_postgres() {
-        println!("SKIP: COLLIC_SKIP_POSTGRES=1");
-        return;
-    }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    let db = rt.block_on(ScratchDatabase::create()).unwrap_or_else(|e| {
-        panic!(
-            "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
-            scratch::admin_url()
-        )
-    });
-    let url = db.url.clone();
-    let result = std::panic::catch_unwind(|| {
+    support::on_scratch_postgres(|rt, url| {
         let t = trace();
-        let (_api, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "0"], &url);
+        let (_api, line) = spawn(&["serve", "--bind", "127.0.0.1:0", "--workers", "0"], url);
         let addr = addr_of(&line);
-        let store = rt.block_on(Store::connect(&url)).expect("store");
-        let (mut a, _) = spawn(&["worker", "--workers", "1"], &url);
+        let store = rt.block_on(Store::connect(url)).expect("store");
+        let (mut a, _) = spawn(&["worker", "--workers", "1"], url);
         let (code, r) = http(&addr, "POST", "/calibrations", &job("ref", &t));
         assert_eq!(code, 202, "{r}");
         let reference = wait_final(
@@ -195,7 +179,7 @@ fn killed_worker_resumes_from_checkpoint_on_postgres_with_two_workers() {
         let (code, r) = http(&addr, "POST", "/calibrations", &job("victim", &t));
         assert_eq!(code, 202, "{r}");
         let id = r["id"].as_str().expect("id").to_string();
-        let running = wait_60(&rt, &store, &id, &reference);
+        let running = wait_60(rt, &store, &id, &reference);
         let pid_a = a.0.id();
         assert!(
             running
@@ -204,7 +188,7 @@ fn killed_worker_resumes_from_checkpoint_on_postgres_with_two_workers() {
                 .is_some_and(|o| o.split(':').nth(1) == Some(&pid_a.to_string())),
             "{running:?}"
         );
-        let (_b, _) = spawn(&["worker", "--workers", "1"], &url);
+        let (_b, _) = spawn(&["worker", "--workers", "1"], url);
         a.0.kill().expect("kill -9");
         a.0.wait().expect("reap");
         let ck = rt
@@ -217,10 +201,6 @@ fn killed_worker_resumes_from_checkpoint_on_postgres_with_two_workers() {
         compare(&reference, &resumed, ck.evaluations);
         rt.block_on(store.close());
     });
-    rt.block_on(db.drop_database()).expect("drop database");
-    if let Err(panic) = result {
-        std::panic::resume_unwind(panic);
-    }
 }
 
 /// Waits until the job's stored checkpoint is inside one of `stages`,
@@ -403,33 +383,14 @@ fn killed_inside_the_local_stage_resumes_from_its_checkpoint_on_sqlite() {
 /// two workers.
 #[test]
 fn killed_inside_the_local_stage_resumes_on_postgres_with_two_workers() {
-    if scratch::skip_postgres() {
-        println!("SKIP: COLLIC_SKIP_POSTGRES=1");
-        return;
-    }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    let db = rt.block_on(ScratchDatabase::create()).unwrap_or_else(|e| {
-        panic!(
-            "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
-            scratch::admin_url()
-        )
-    });
-    let url = db.url.clone();
     let t = trace();
-    let result = std::panic::catch_unwind(|| {
+    support::on_scratch_postgres(|_, url| {
         kill_inside_local_stage(
-            Deployment::Postgres(&url),
+            Deployment::Postgres(url),
             &|s| job(s, &t),
             &["multi_start", "restart"],
         )
     });
-    rt.block_on(db.drop_database()).expect("drop database");
-    if let Err(panic) = result {
-        std::panic::resume_unwind(panic);
-    }
 }
 
 /// A reflex job killed inside its journalled fine stage (exact-law simplex

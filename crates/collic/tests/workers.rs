@@ -14,7 +14,6 @@ use std::collections::HashSet;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::{JobFilter, JobStatus, ParameterSetFilter, Store};
 use support::{http_text, root, Proc};
 
@@ -41,25 +40,7 @@ fn pid_of_owner(owner: &str) -> Option<u32> {
 
 #[test]
 fn two_workers_and_an_api_on_postgres_run_each_job_exactly_once() {
-    if scratch::skip_postgres() {
-        println!("SKIP: COLLIC_SKIP_POSTGRES=1");
-        return;
-    }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    let db = rt.block_on(ScratchDatabase::create()).unwrap_or_else(|e| {
-        panic!(
-            "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
-            scratch::admin_url()
-        )
-    });
-    let result = std::panic::catch_unwind(|| scenario(&rt, &db.url));
-    rt.block_on(db.drop_database()).expect("drop database");
-    if let Err(panic) = result {
-        std::panic::resume_unwind(panic);
-    }
+    support::on_scratch_postgres(scenario);
 }
 
 fn scenario(rt: &tokio::runtime::Runtime, url: &str) {

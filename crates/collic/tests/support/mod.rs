@@ -10,6 +10,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use collic_store::scratch::{self, ScratchDatabase};
 use serde_json::Value;
 
 /// The repository root.
@@ -143,5 +144,33 @@ pub fn wait_final(addr: &str, id: &str, timeout: Duration) -> Value {
         }
         assert!(t0.elapsed() < timeout, "job {id} did not end: {v}");
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Runs `test` (a current-thread runtime, the database URL) on a fresh
+/// scratch PostgreSQL database (`COLLIC_TEST_POSTGRES_URL`, default
+/// 127.0.0.1:5432) and drops the database afterwards, pass or fail;
+/// prints a SKIP line instead when `COLLIC_SKIP_POSTGRES=1`. A missing
+/// server fails the test.
+pub fn on_scratch_postgres(test: impl FnOnce(&tokio::runtime::Runtime, &str)) {
+    if scratch::skip_postgres() {
+        println!("SKIP: COLLIC_SKIP_POSTGRES=1");
+        return;
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let db = rt.block_on(ScratchDatabase::create()).unwrap_or_else(|e| {
+        panic!(
+            "PostgreSQL at {} is required (set COLLIC_SKIP_POSTGRES=1 to skip): {e}",
+            scratch::admin_url()
+        )
+    });
+    let url = db.url.clone();
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| test(&rt, &url)));
+    rt.block_on(db.drop_database()).expect("drop database");
+    if let Err(panic) = result {
+        std::panic::resume_unwind(panic);
     }
 }
