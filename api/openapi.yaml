@@ -993,7 +993,7 @@ components:
       type: object
       required: [stage, reason]
       properties:
-        stage: {type: string, description: 'swarm, delay_slices, multi_start, restart, space_mapping, fine'}
+        stage: {type: string, description: 'swarm, delay_slices, multi_start, restart, smoothing_continuation (reflex), space_mapping, fine'}
         reason:
           type: string
           enum: [budget, stagnation, tolerance, iterations, cancelled, skipped, resumed_from]
