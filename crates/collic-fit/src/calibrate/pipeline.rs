@@ -787,6 +787,81 @@ fn gauss_newton(
 /// search per delay slice at the search step with the delay held at the
 /// slice's centre, from the best swarm point of the slice (else the best
 /// overall), all in parallel. Returns the slices' best points (full
+/// The delay slices of a calibration (`delay_slice_width > 0` and a free
+/// delay among at least two free parameters): the delay's bounds cut into
+/// `n` slices `delay_slice_width` wide (at most 1000), and the swarm
+/// history by cost, from which each slice's search starts.
+struct SlicePlan {
+    /// Index of the delay among the free parameters.
+    j: usize,
+    /// Number of slices.
+    n: usize,
+    /// The delay's lower bound.
+    lo: f64,
+    /// Half a slice's width.
+    half: f64,
+    /// The swarm history, best first (not empty).
+    pool: Vec<(Vec<f64>, f64)>,
+}
+
+impl SlicePlan {
+    /// `None` when slicing is off or impossible (or the fit is cancelled).
+    fn new(ctx: &Ctx<'_>, generations: &[Generation]) -> Option<SlicePlan> {
+        let opts = ctx.opts;
+        let problem = ctx.problem;
+        let b = ctx.bounds();
+        let j = problem
+            .free
+            .iter()
+            .position(|f| f.name == opts.delay_parameter)?;
+        if opts.delay_slice_width.is_nan()
+            || opts.delay_slice_width <= 0.0
+            || problem.dim() < 2
+            || ctx.cancelled()
+        {
+            return None;
+        }
+        let (lo, hi) = (b.lo()[j], b.hi()[j]);
+        let n = ((hi - lo) / opts.delay_slice_width)
+            .ceil()
+            .clamp(1.0, 1000.0) as usize;
+        let mut pool = history_points(generations);
+        pool.sort_by(|a, b| a.1.total_cmp(&b.1));
+        (!pool.is_empty()).then(|| SlicePlan {
+            j,
+            n,
+            lo,
+            half: 0.5 * (hi - lo) / n as f64,
+            pool,
+        })
+    }
+
+    /// The delay at slice `k`'s centre.
+    fn centre(&self, k: usize) -> f64 {
+        self.lo + (2 * k + 1) as f64 * self.half
+    }
+
+    /// Slice `k`'s start: its best swarm point, else the best overall.
+    fn start(&self, k: usize) -> Vec<f64> {
+        let centre = self.centre(k);
+        self.pool
+            .iter()
+            .find(|(x, _)| (x[self.j] - centre).abs() <= self.half)
+            .unwrap_or(&self.pool[0])
+            .0
+            .clone()
+    }
+
+    /// The slices' Levenberg–Marquardt settings: the multi-start's, at
+    /// most 6 iterations.
+    fn lm_options(&self, opts: &CalibrationOptions) -> LmOptions {
+        LmOptions {
+            max_iterations: opts.start_iterations.min(6),
+            ..coarse_lm_options(opts)
+        }
+    }
+}
+
 /// parameter vectors) with their costs, and the evaluations.
 #[allow(clippy::type_complexity)]
 fn delay_slices(
@@ -795,55 +870,24 @@ fn delay_slices(
     generations: &[Generation],
     stages: &mut Vec<StageReport>,
 ) -> Result<(Vec<(Vec<f64>, f64)>, usize), FitError> {
-    let opts = ctx.opts;
-    let problem = ctx.problem;
     let b = ctx.bounds();
-    let Some(j) = problem
-        .free
-        .iter()
-        .position(|f| f.name == opts.delay_parameter)
-    else {
+    let Some(plan) = SlicePlan::new(ctx, generations) else {
         return Ok((vec![], 0));
     };
-    if opts.delay_slice_width.is_nan()
-        || opts.delay_slice_width <= 0.0
-        || problem.dim() < 2
-        || ctx.cancelled()
-    {
-        return Ok((vec![], 0));
-    }
-    let (lo, hi) = (b.lo()[j], b.hi()[j]);
-    let n = ((hi - lo) / opts.delay_slice_width)
-        .ceil()
-        .clamp(1.0, 1000.0) as usize;
-    let half = 0.5 * (hi - lo) / n as f64;
-    let mut pool = history_points(generations);
-    pool.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let Some(best) = pool.first().map(|p| p.0.clone()) else {
-        return Ok((vec![], 0));
-    };
-    let lm = LmOptions {
-        max_iterations: opts.start_iterations.min(6),
-        ..coarse_lm_options(opts)
-    };
+    let lm = plan.lm_options(ctx.opts);
     let (results, evaluations, resumed) = lm_batch(
         ctx,
         ck,
         "delay_slices",
         false,
-        n,
+        plan.n,
         |k, hook| -> Result<LmResult, FitError> {
-            let centre = lo + (2 * k + 1) as f64 * half;
             let sliced = crate::optim::Sliced {
                 inner: &ctx.evs,
-                index: j,
-                value: centre,
+                index: plan.j,
+                value: plan.centre(k),
             };
-            let start = pool
-                .iter()
-                .find(|(x, _)| (x[j] - centre).abs() <= half)
-                .map(|p| p.0.clone())
-                .unwrap_or_else(|| best.clone());
+            let start = plan.start(k);
             let sb = sliced.bounds(b)?;
             let r = levenberg_marquardt_checkpointed(
                 &sliced,
@@ -870,7 +914,7 @@ fn delay_slices(
             "delay_slices",
             &format!(
                 "collic bounded Levenberg-Marquardt, {} held (search step)",
-                opts.delay_parameter
+                ctx.opts.delay_parameter
             ),
             &results,
             evaluations,

@@ -18,7 +18,7 @@
 
 use super::{
     chain, coarse_lm_options, delay_slices, dist, history_points, polish_exact, select_from,
-    select_starts, Ctx, Evaluator, Fidelity, RefineResult, StageReport,
+    select_starts, Ctx, Evaluator, Fidelity, RefineResult, SlicePlan, StageReport,
 };
 use crate::checkpoint::{Journal, SOURCE_FINE_SMOOTHED, SOURCE_NARROW};
 use crate::optim::{
@@ -72,51 +72,20 @@ fn widths(ctx: &Ctx<'_>) -> Vec<f64> {
 /// swarm point of the slice (else the best overall), all in parallel.
 /// Returns the slices' results (full parameter vectors).
 fn slices(ctx: &Ctx<'_>, ev: &Evaluator<'_>, generations: &[Generation]) -> Vec<RefineResult> {
-    let opts = ctx.opts;
-    let problem = ctx.problem;
     let b = ctx.bounds();
-    let Some(j) = problem
-        .free
-        .iter()
-        .position(|f| f.name == opts.delay_parameter)
-    else {
+    let Some(plan) = SlicePlan::new(ctx, generations) else {
         return vec![];
     };
-    if opts.delay_slice_width.is_nan()
-        || opts.delay_slice_width <= 0.0
-        || problem.dim() < 2
-        || ctx.cancelled()
-    {
-        return vec![];
-    }
-    let (lo, hi) = (b.lo()[j], b.hi()[j]);
-    let n = ((hi - lo) / opts.delay_slice_width)
-        .ceil()
-        .clamp(1.0, 1000.0) as usize;
-    let half = 0.5 * (hi - lo) / n as f64;
-    let mut pool = history_points(generations);
-    pool.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let Some(best) = pool.first().map(|p| p.0.clone()) else {
-        return vec![];
-    };
-    let lm = LmOptions {
-        max_iterations: opts.start_iterations.min(6),
-        ..coarse_lm_options(opts)
-    };
-    (0..n)
+    let lm = plan.lm_options(ctx.opts);
+    (0..plan.n)
         .into_par_iter()
         .filter_map(|k| {
-            let centre = lo + (2 * k + 1) as f64 * half;
             let sliced = Sliced {
                 inner: ev,
-                index: j,
-                value: centre,
+                index: plan.j,
+                value: plan.centre(k),
             };
-            let start = pool
-                .iter()
-                .find(|(x, _)| (x[j] - centre).abs() <= half)
-                .map(|p| p.0.clone())
-                .unwrap_or_else(|| best.clone());
+            let start = plan.start(k);
             let sb = sliced.bounds(b).ok()?;
             let r = levenberg_marquardt(&sliced, &sb, &sliced.narrow(&start), &lm, ctx.start, None)
                 .ok()?;
