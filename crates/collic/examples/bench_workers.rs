@@ -13,7 +13,7 @@
 //! times the wall clock from their start until every job is final. Prints
 //! jobs per minute per round and the ratio to the first round.
 
-#[path = "support/http.rs"]
+#[path = "../src/http.rs"]
 mod http;
 
 use std::io::{BufRead, BufReader};

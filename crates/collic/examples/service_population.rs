@@ -11,7 +11,7 @@
 //!     --traces /tmp/pop --expect /tmp/pop/pd.json [--bin target/release/collic]
 //! ```
 
-#[path = "support/http.rs"]
+#[path = "../src/http.rs"]
 mod http;
 
 use std::io::{BufRead, BufReader};

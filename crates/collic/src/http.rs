@@ -33,7 +33,8 @@ pub fn request(addr: &str, method: &str, path: &str, body: &str) -> Result<(u16,
     Ok((status, body))
 }
 
-fn dechunk(mut rest: &str) -> String {
+/// The body of a `Transfer-Encoding: chunked` response, de-chunked.
+pub fn dechunk(mut rest: &str) -> String {
     let mut out = String::new();
     while let Some((len, tail)) = rest.split_once("\r\n") {
         let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);

@@ -13,6 +13,10 @@ use std::time::{Duration, Instant};
 use collic_store::scratch::{self, ScratchDatabase};
 use serde_json::Value;
 
+/// The CLI's HTTP client (for its de-chunking).
+#[path = "../../src/http.rs"]
+mod cli_http;
+
 /// The repository root.
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -95,17 +99,7 @@ pub fn http_full(
         .to_ascii_lowercase()
         .contains("transfer-encoding: chunked")
     {
-        let mut out = String::new();
-        let mut rest = body;
-        while let Some((len, tail)) = rest.split_once("\r\n") {
-            let n = usize::from_str_radix(len.trim(), 16).unwrap_or(0);
-            if n == 0 || tail.len() < n {
-                break;
-            }
-            out.push_str(&tail[..n]);
-            rest = tail[n..].trim_start_matches("\r\n");
-        }
-        out
+        cli_http::dechunk(body)
     } else {
         body.to_string()
     };
