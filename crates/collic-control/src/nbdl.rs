@@ -1021,20 +1021,16 @@ pub fn from_spec(params: &str) -> Result<Scenario, ControlError> {
 pub fn estimate_tilt(run: &RunFile, v0: [f64; 2]) -> Result<f64, ControlError> {
     let dx = run.need("head_x_rel_t1")?;
     let dz = run.need("head_z_rel_t1")?;
-    let l0 = (v0[0] * v0[0] + v0[1] * v0[1]).sqrt();
     let n = run
         .t
         .iter()
         .take_while(|&&t| t <= TILT_WINDOW_S + 1e-9)
         .count();
+    let (dx, dz) = (&dx[..n.min(dx.len())], &dz[..n.min(dz.len())]);
     let cost = |a: f64| {
-        let (s, c) = a.sin_cos();
-        let (vx, vz) = (v0[0] * c + v0[1] * s, -v0[0] * s + v0[1] * c);
-        (0..n)
-            .map(|i| {
-                let l = ((vx + dx[i]).powi(2) + (vz + dz[i]).powi(2)).sqrt();
-                (l - l0).powi(2)
-            })
+        distance_change(v0, a, dx, dz)
+            .iter()
+            .map(|e| e.powi(2))
             .sum::<f64>()
     };
     let (mut lo, mut hi) = ((-30f64).to_radians(), 45f64.to_radians());
@@ -1057,6 +1053,25 @@ pub fn estimate_tilt(run: &RunFile, v0: [f64; 2]) -> Result<f64, ControlError> {
         }
     }
     Ok(0.5 * (lo + hi))
+}
+
+/// The change of the head-point-to-T1-point distance over a run: for the
+/// initial head-minus-T1 vector `v0` inclined forward by `tilt` (rad;
+/// `R(-tilt) v0`, as in [`estimate_tilt`]) and the head-minus-T1
+/// displacements `dx`, `dz` relative to their start (same unit as `v0`),
+/// `|R(-tilt) v0 + d(t)| - |v0|` at every sample. A neck that flexes as one
+/// inextensible link keeps it near 0; the model's neck (rigid vertebrae,
+/// joint translations coupled to the rotations) can change it by a few
+/// millimetres only, so a run whose measured change is several centimetres
+/// cannot be matched in head x/z relative to T1 by any controller.
+pub fn distance_change(v0: [f64; 2], tilt: f64, dx: &[f64], dz: &[f64]) -> Vec<f64> {
+    let l0 = (v0[0] * v0[0] + v0[1] * v0[1]).sqrt();
+    let (s, c) = tilt.sin_cos();
+    let (vx, vz) = (v0[0] * c + v0[1] * s, -v0[0] * s + v0[1] * c);
+    dx.iter()
+        .zip(dz)
+        .map(|(x, z)| ((vx + x).powi(2) + (vz + z).powi(2)).sqrt() - l0)
+        .collect()
 }
 
 /// The model's initial head point minus T1 point (m; ground x and y, the
@@ -1392,6 +1407,41 @@ mod tests {
             let est = estimate_tilt(&run, v0).unwrap().to_degrees();
             assert!((est - alpha).abs() < 0.05, "{alpha}: {est}");
         }
+    }
+
+    #[test]
+    fn a_link_keeps_its_distance_and_a_stretch_is_measured() {
+        // Head-minus-T1 displacements of an inextensible link inclined by
+        // 15 deg, flexing by up to 80 deg: no change; the same with the
+        // link lengthened by 40 mm at the end: +40 mm there.
+        let (v0, a) = ([0.032, 0.187], 15f64.to_radians());
+        let (s, c) = a.sin_cos();
+        let w = [v0[0] * c + v0[1] * s, -v0[0] * s + v0[1] * c];
+        let l0 = v0[0].hypot(v0[1]);
+        let path = |p: f64, l: f64| {
+            let (s, c) = p.sin_cos();
+            let k = l / l0;
+            (
+                k * (w[0] * c + w[1] * s) - w[0],
+                k * (-w[0] * s + w[1] * c) - w[1],
+            )
+        };
+        let phis: Vec<f64> = (0..=80).map(|d| f64::from(d).to_radians()).collect();
+        let (dx, dz): (Vec<f64>, Vec<f64>) = phis.iter().map(|p| path(*p, l0)).unzip();
+        let rigid = distance_change(v0, a, &dx, &dz);
+        assert!(rigid.iter().all(|e| e.abs() < 1e-12), "{rigid:?}");
+        let (dx, dz): (Vec<f64>, Vec<f64>) = phis
+            .iter()
+            .map(|p| path(*p, l0 + 0.04 * p / phis[80]))
+            .unzip();
+        let stretched = distance_change(v0, a, &dx, &dz);
+        assert!((stretched[80] - 0.04).abs() < 1e-12, "{}", stretched[80]);
+        assert!((stretched[40] - 0.02).abs() < 1e-12, "{}", stretched[40]);
+        // At another inclination the same displacements are not a link motion.
+        let other = distance_change(v0, 0.0, &dx[..1], &dz[..1]);
+        assert!(other[0].abs() < 1e-12);
+        let off = distance_change(v0, 0.0, &dx, &dz);
+        assert!(off[80].abs() > 0.005, "{}", off[80]);
     }
 
     #[test]

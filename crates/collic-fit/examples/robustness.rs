@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! cargo run --release -p collic-fit --example robustness -- [pd|reflex] [--n 30] [--only 0,5,7]
-//!     [--noise 0.3] [--seed 1] [--json out.json] [--traces DIR]
+//!     [--noise 0.3] [--seed 1] [--json out.json] [--traces DIR [--traces-only]]
 //! ```
 //!
 //! Uses the bundled model (runs from any folder). The population, the
@@ -12,7 +12,8 @@
 //! [`collic_fit::calibrate::population`]. Prints one line per subject and
 //! a summary (success fraction, parameter errors, simulations, CPU time,
 //! verdicts); `--json` writes every result, `--traces` the trace CSVs (for
-//! the same population through the service).
+//! the same population through the service; with `--traces-only` it writes
+//! them and fits nothing).
 
 use collic_control::ControllerKind;
 use collic_fit::calibrate::population::{summarise, Population, PopulationOptions};
@@ -53,6 +54,17 @@ fn main() -> Result<()> {
     let (noise, seed) = (opts.noise_mm, opts.seed);
 
     let pop = Population::new(opts)?;
+    if a.iter().any(|s| s == "--traces-only") {
+        // Write the selected subjects' traces (to --traces) without fitting
+        // them, e.g. for `collic`'s `service_population` example.
+        if flag("--traces").is_none() {
+            return Err("--traces-only needs --traces DIR".into());
+        }
+        for i in pop.selected() {
+            pop.problem(i)?;
+        }
+        return Ok(());
+    }
     println!("{}", pop.header());
     let rows = pop.run(|r| println!("{}", r.line()))?;
     if rows.is_empty() {

@@ -481,10 +481,42 @@ struct RunReport {
     tilt_deg: f64,
     parameters: Vec<serde_json::Value>,
     at_bound: usize,
+    /// Peak change of the head-T1 distance over the window (mm; the sample
+    /// of largest magnitude of `nbdl::distance_change`), measured and
+    /// fitted; `None` without both head x and z channels.
+    stretch_mm: Option<Stretch>,
     simulations: usize,
     wall_s: f64,
     #[serde(skip)]
     curves: Vec<Curve>,
+}
+
+/// Peak change of the head-T1 distance of a run (mm).
+#[derive(Debug, Clone, Copy, Serialize)]
+struct Stretch {
+    measured: f64,
+    fitted: f64,
+}
+
+/// The sample of largest magnitude.
+fn peak(v: &[f64]) -> f64 {
+    v.iter()
+        .copied()
+        .fold(0.0, |p, x| if x.abs() > p.abs() { x } else { p })
+}
+
+/// The measured and fitted head-T1 distance change of a run from its x and
+/// z curves (mm, relative to their start), the model's initial head-minus-T1
+/// vector `v0` (m) and the run's inclination.
+fn stretch(curves: &[Curve], v0: [f64; 2], tilt: f64) -> Option<Stretch> {
+    let find = |name: &str| curves.iter().find(|c| c.0 == name);
+    let (x, z) = (find("head_x_rel_t1_mm")?, find("head_z_rel_t1_mm")?);
+    let v0 = [v0[0] * 1e3, v0[1] * 1e3];
+    let change = |a: &[f64], b: &[f64]| peak(&nbdl::distance_change(v0, tilt, a, b));
+    Some(Stretch {
+        measured: change(&x.2, &z.2),
+        fitted: change(&x.3, &z.3),
+    })
 }
 
 fn mean(v: impl IntoIterator<Item = f64>) -> f64 {
@@ -555,7 +587,7 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             for c in &controllers {
                 let (problem, fit) = fit_run(&run.path, run.tilt, c, &a.model, &a.fit)
                     .with_context(|| format!("fitting {} with {c}", run.path.display()))?;
-                let row = report_row(folder, k, run, c, &problem, &fit)?;
+                let row = report_row(folder, k, run, c, &problem, &fit, v0)?;
                 println!("{}", row_line(&row));
                 if a.db.is_some() {
                     sets.push((
@@ -641,6 +673,7 @@ fn report_row(
     controller: &str,
     problem: &Problem,
     fit: &Fit,
+    v0: [f64; 2],
 ) -> Result<RunReport> {
     let case = problem
         .objective
@@ -695,6 +728,7 @@ fn report_row(
             .map(|p| json!({"name": p.name, "value": p.value, "lo": p.lo, "hi": p.hi, "at_bound": p.at_bound}))
             .collect(),
         at_bound: fit.fitted.iter().filter(|p| p.at_bound).count(),
+        stretch_mm: stretch(&curves, v0, run.tilt),
         simulations: fit.evaluations.total,
         wall_s: fit.wall_time.total_s,
         curves,
@@ -741,8 +775,17 @@ fn row_line(r: &RunReport) -> String {
             )
         })
         .collect();
+    let stretch = r
+        .stretch_mm
+        .map(|s| {
+            format!(
+                " | head-T1 distance change: measured {:+.0} mm, fitted {:+.0} mm",
+                s.measured, s.fitted
+            )
+        })
+        .unwrap_or_default();
     format!(
-        "{} {} {} (tilt {:.1} deg): ISO {:.3} ({}), CORA {:.3} | mean-of-others {:.3} ({}){} | {} | {} sims, {:.1} s",
+        "{} {} {} (tilt {:.1} deg): ISO {:.3} ({}), CORA {:.3} | mean-of-others {:.3} ({}){} | {} | {} sims, {:.1} s{stretch}",
         r.folder,
         r.run,
         r.controller,
@@ -790,6 +833,7 @@ fn summary_json(rs: &[&RunReport]) -> serde_json::Value {
         "channels": per,
         "simulations_mean": mean(rs.iter().map(|r| r.simulations as f64)),
         "wall_s_mean": mean(rs.iter().map(|r| r.wall_s)),
+        "stretch_mm_mean": stretch_means(rs).map(|(m, f)| json!({"measured": m, "fitted": f})),
     })
 }
 
@@ -850,13 +894,27 @@ fn channel_means(rs: &[&RunReport]) -> String {
                 .collect()
         })
         .unwrap_or_default();
+    let stretch = stretch_means(rs)
+        .map(|(m, f)| format!("; head-T1 distance change {m:+.0} mm measured, {f:+.0} mm fitted"))
+        .unwrap_or_default();
     format!(
-        "channels {}; CORA {:.3}; {:.0} sims, {:.1} s per fit",
+        "channels {}; CORA {:.3}; {:.0} sims, {:.1} s per fit{stretch}",
         per.join(", "),
         mean(rs.iter().map(|r| r.cora)),
         mean(rs.iter().map(|r| r.simulations as f64)),
         mean(rs.iter().map(|r| r.wall_s)),
     )
+}
+
+/// Mean peak head-T1 distance change (mm): measured, fitted (runs that have one).
+fn stretch_means(rs: &[&RunReport]) -> Option<(f64, f64)> {
+    let s: Vec<Stretch> = rs.iter().filter_map(|r| r.stretch_mm).collect();
+    (!s.is_empty()).then(|| {
+        (
+            mean(s.iter().map(|s| s.measured)),
+            mean(s.iter().map(|s| s.fitted)),
+        )
+    })
 }
 
 fn esc(s: &str) -> String {
