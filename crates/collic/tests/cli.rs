@@ -302,6 +302,7 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             "mean-of-others ",
             "k_p ",
             "sims",
+            "head-T1 distance change: measured ",
         ] {
             assert!(line.contains(part), "{part}: {line}");
         }
@@ -331,6 +332,10 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             "{row}"
         );
         assert_eq!(row["beats_baseline"].as_bool().unwrap(), iso > base);
+        for k in ["measured", "fitted"] {
+            let v = row["stretch_mm"][k].as_f64();
+            assert!(v.is_some_and(|v| v.is_finite() && v.abs() < 500.0), "{k}: {row}");
+        }
     }
     assert!(plots.join("my-set_7001.svg").is_file());
     assert!(plots.join("my-set_subject_b.svg").is_file());
