@@ -646,6 +646,7 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             "model": {"name": model.name, "version": model.version, "path": a.model.display().to_string()},
             "head_point": opts.head.name(),
             "t1_point": opts.t1.name(),
+            "initial_head_minus_t1_m": v0,
             "objective": "1 - ISO/TS 18571, mean over head_roty_deg, head_x_rel_t1_mm, head_z_rel_t1_mm, 0-0.25 s every 1 ms",
             "settings": {"seed": a.fit.seed, "swarm": a.fit.swarm, "generations": a.fit.generations,
                          "search_dt": a.fit.search_dt, "refine_iterations": a.fit.refine_iterations},
