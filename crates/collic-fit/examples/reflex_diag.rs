@@ -4,8 +4,10 @@
 //! swarm ever sample it?
 //!
 //! ```text
-//! cargo run --release -p collic-fit --example reflex_diag -- 3,14 [--width 3e-3] [--at STIM,THRESHOLD,TAU]
+//! cargo run --release -p collic-fit --example reflex_diag -- 3,14 [--width 3e-3] [--fine] [--at STIM,THRESHOLD,TAU]
 //! ```
+//!
+//! (`--fine`: the smoothed law at the fine step instead of the search step.)
 //!
 //! For each subject: the exact fine cost and the smoothed search cost at
 //! the truth and at the fit; the swarm history's best smoothed cost, its
@@ -64,7 +66,12 @@ fn main() -> Result<()> {
     let pop = Population::new(popts)?;
     for i in only {
         let (problem, truth) = pop.problem(i)?;
-        let evs = Evaluator::new(&problem, Fidelity::Search, None).with_smoothing(width);
+        let fidelity = if a.iter().any(|s| s == "--fine") {
+            Fidelity::Fine
+        } else {
+            Fidelity::Search
+        };
+        let evs = Evaluator::new(&problem, fidelity, None).with_smoothing(width);
         let evf = Evaluator::new(&problem, Fidelity::Fine, None);
         let c = |e: &Evaluator<'_>, x: &[f64]| e.costs(&[x.to_vec()])[0].unwrap_or(f64::NAN);
         let floor = c(&evf, &truth);

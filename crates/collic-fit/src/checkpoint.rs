@@ -811,6 +811,9 @@ pub(crate) const SOURCE_NARROW: u32 = 300;
 /// Journal source of the reflex's smoothed fine-step Levenberg–Marquardt
 /// (`fine_smoothing`).
 pub(crate) const SOURCE_FINE_SMOOTHED: u32 = 400;
+/// Journal source of the reflex's restart round at its `k`-th smoothed
+/// fine-step width: `SOURCE_RESTART + k`.
+pub(crate) const SOURCE_RESTART: u32 = 500;
 /// Journal source of the signals at pass `i`'s anchor of the output space
 /// mapping: `SOURCE_ANCHOR + 2 i` (fine step), `+ 1` (search step).
 pub(crate) const SOURCE_ANCHOR: u32 = 200;

@@ -308,7 +308,17 @@ fn resumed_inside_the_local_stages_equals_the_uninterrupted_fit() {
 /// at most `JOURNAL_EVERY` simulations (plus the parallel batch that was
 /// running) are lost.
 fn journal_resumes(request: serde_json::Value, expect: &[&str]) {
-    let (problem, opts) = make_problem_with(7, request);
+    journal_resumes_with(request, expect, |_| {});
+}
+
+/// [`journal_resumes`] with the request's options changed by `tweak`.
+fn journal_resumes_with(
+    request: serde_json::Value,
+    expect: &[&str],
+    tweak: impl Fn(&mut collic_fit::calibrate::CalibrationOptions),
+) {
+    let (problem, mut opts) = make_problem_with(7, request);
+    tweak(&mut opts);
     let sink = Arc::new(Mem::default());
     let full = calibrate_checkpointed(
         &problem,
@@ -422,6 +432,26 @@ fn reflex_fit_resumes_inside_its_simplex_and_polish() {
             "fine",
             "uncertainty",
         ],
+    );
+}
+
+#[test]
+fn reflex_fit_resumes_inside_its_restart_round() {
+    // restart_ratio 0: the restart round runs whatever the fit's cost
+    journal_resumes_with(
+        serde_json::json!({
+            "controller": "reflex",
+            "scenario": "dil-braking",
+            "seed": 7,
+            "window": {"start_s": 1.0, "end_s": 1.4},
+            "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
+            "trace": {"name": "t.csv"},
+        }),
+        &["fine", "restart", "uncertainty"],
+        |o| {
+            assert!(o.restarts > 0 && !o.restart_smoothing.is_empty());
+            o.restart_ratio = 0.0;
+        },
     );
 }
 

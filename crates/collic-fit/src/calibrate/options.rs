@@ -137,12 +137,23 @@ pub struct CalibrationOptions {
     /// [`LocalMethod::LeastSquares`]: further rounds of multi-start
     /// searches (from the next distinct points of the swarm history) while
     /// the best fine cost stays above `restart_ratio` times the cost the
-    /// trace's noise alone gives (0: none).
+    /// trace's noise alone gives (0: none). The reflex ([`LocalMethod::Simplex`]
+    /// with a smoothed law and a non-empty `restart_smoothing`): at most one
+    /// restart round, under the same condition, that follows the
+    /// candidates' smoothed minimum down to the narrow widths of
+    /// `restart_smoothing` at the fine step before polishing them again on
+    /// the exact law (see `calibrate/reflex.rs`).
     #[serde(default)]
     pub restarts: usize,
     /// See `restarts`.
     #[serde(default = "three")]
     pub restart_ratio: f64,
+    /// Reflex (with `smoothing > 0` and `restarts > 0`): strain widths of
+    /// the smoothed law, in turn, on which the restart round refines its
+    /// candidates at the fine step (Levenberg–Marquardt) before the
+    /// exact-law polish (empty: no reflex restart).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub restart_smoothing: Vec<f64>,
     /// [`LocalMethod::LeastSquares`]: relative cost decrease below which a
     /// multi-start search at the coarse search step counts as converged
     /// (looser than `lm.function_tolerance`: the coarse step's own
@@ -218,8 +229,23 @@ pub const REFLEX_FINE_SMOOTHING: f64 = 0.0;
 /// law's fit of the other parameters with the delay held at its centre.
 pub const REFLEX_DELAY_SLICE: f64 = 0.01;
 /// Exact-law fine searches (simplex + Gauss-Newton polish) of a reflex
-/// calibration.
+/// calibration (and of its restart round).
 pub const REFLEX_FINE_STARTS: usize = 2;
+/// Restart round of a reflex calibration: it runs when the best exact fine
+/// cost stays above this multiple of the cost the trace's noise alone
+/// gives (the data's own noise estimate, `Objective::noise_cost`; the
+/// noise-floor fits end at about 0.9-1.05 times it, session 6's three
+/// misses at 1.4-6 times the cost at the truth).
+pub const REFLEX_RESTART_RATIO: f64 = 1.2;
+/// Strain widths of the smoothed law on which a reflex calibration's
+/// restart round follows its candidates' minimum at the fine step (the
+/// 3e-4 law is smooth at the 0.5 ms fine step and its minimum lies within
+/// about 1 % of the exact law's; at 1e-3 it can be 8 % off in a low
+/// threshold).
+pub const REFLEX_RESTART_SMOOTHING: [f64; 1] = [3e-4];
+/// Candidates of a reflex calibration's restart round: the best distinct
+/// fine results and multi-start / continuation results.
+pub const REFLEX_RESTART_STARTS: usize = 6;
 
 impl Default for CalibrationOptions {
     /// The settings of a smooth controller with a rating objective
@@ -244,6 +270,7 @@ impl Default for CalibrationOptions {
             polish_tolerance: 1e-7,
             restarts: 0,
             restart_ratio: 3.0,
+            restart_smoothing: vec![],
             start_function_tolerance: start_ftol(),
             least_squares_starts: false,
             delay_slice_width: 0.0,
@@ -270,7 +297,10 @@ impl CalibrationOptions {
     ///   fine searches from the best distinct candidates, each a simplex followed by a
     ///   Gauss-Newton polish on a stencil-fitted residual model at shrinking
     ///   scales (the exact law's cost jumps as switching instants move
-    ///   between integrator stages), no space mapping (the
+    ///   between integrator stages), one restart round when the cost stays
+    ///   above 1.2 times the trace's noise level (the candidates refined on
+    ///   the 3e-4 law at the fine step, the best two polished again on the
+    ///   exact law), no space mapping (the
     ///   smoothed coarse model is not a step-size perturbation of the fine
     ///   one);
     /// - rating objectives: swarm, four BFGS multi-starts, four passes of
@@ -285,6 +315,9 @@ impl CalibrationOptions {
                 fine_smoothing: REFLEX_FINE_SMOOTHING,
                 delay_slice_width: REFLEX_DELAY_SLICE,
                 fine_starts: REFLEX_FINE_STARTS,
+                restarts: 1,
+                restart_ratio: REFLEX_RESTART_RATIO,
+                restart_smoothing: REFLEX_RESTART_SMOOTHING.to_vec(),
                 start_iterations: REFLEX_START_ITERATIONS,
                 space_mapping_iterations: 0,
                 local_method: LocalMethod::Simplex,

@@ -1583,6 +1583,33 @@ fn legacy_local(
         ),
         mark_start,
     ));
+    // The reflex's restart round while the fit stays far above the noise
+    // (its own stage report; the better result replaces the fine one).
+    let mut r = r;
+    let fine_all: Vec<RefineResult> = std::iter::once(&r).chain(&fine_runs).cloned().collect();
+    if opts.local_method == LocalMethod::Simplex && reflex::restart_due(ctx, &fine_all) {
+        let restart_start = begin("restart");
+        if let Some((mut rs, n)) = reflex::restart(ctx, journal, evf, &local, &fine_all) {
+            stages.push(mark(
+                stage_of(
+                    "restart",
+                    "collic bounded Levenberg-Marquardt on the narrow smoothed law, then bounded Nelder-Mead and Gauss-Newton polish on the exact law (fine step)",
+                    &rs,
+                    n,
+                ),
+                restart_start,
+            ));
+            if let Some(b) = best_of(&rs) {
+                ctx.report("fine", rs.len(), ctx.total_evaluations(), b);
+            }
+            let k = (0..rs.len()).min_by(|&a, &b| rs[a].best_cost.total_cmp(&rs[b].best_cost));
+            if let Some(k) = k.filter(|&k| rs[k].best_cost < r.best_cost) {
+                let b = rs.swap_remove(k);
+                fine_runs.push(std::mem::replace(&mut r, b));
+            }
+            fine_runs.extend(rs);
+        }
+    }
     LocalOutcome {
         best: r,
         lm: None,

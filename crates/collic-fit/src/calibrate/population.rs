@@ -132,6 +132,11 @@ pub struct SubjectResult {
     pub cost_at_truth: f64,
     /// `cost / cost_at_truth`.
     pub ratio: f64,
+    /// The cost the trace's noise alone gives by the data's own noise
+    /// estimate ([`Objective::noise_cost`]; what the reflex's restart
+    /// round compares the fit with).
+    #[serde(default)]
+    pub noise_cost: Option<f64>,
     /// `ratio <= SUCCESS_RATIO`.
     pub success: bool,
     /// The quality verdict (`good`, `suspect`, `poor`, `none`).
@@ -159,7 +164,7 @@ impl SubjectResult {
             v.iter().map(|x| f(*x)).collect::<Vec<_>>().join(" ")
         };
         format!(
-            "{:>3} {} truth [{}] fit [{}] err% [{}] cost {:.4e} / truth {:.4e} = {:.3} {} | sims {} ({} coarse + {} fine) | cpu {:.1} s wall {:.1} s | {} | {}",
+            "{:>3} {} truth [{}] fit [{}] err% [{}] cost {:.4e} / truth {:.4e} = {:.3} (noise estimate {:.3} x the cost at the truth) {} | sims {} ({} coarse + {} fine) | cpu {:.1} s wall {:.1} s | {} | {}",
             self.subject,
             if self.success { "ok  " } else { "MISS" },
             list(&self.truth, &|v| format!("{v:.4}")),
@@ -168,6 +173,7 @@ impl SubjectResult {
             self.cost,
             self.cost_at_truth,
             self.ratio,
+            self.noise_cost.map(|c| c / self.cost_at_truth).unwrap_or(f64::NAN),
             self.verdict,
             e.total,
             e.pso + e.local_searches + e.space_mapping,
@@ -339,6 +345,7 @@ impl Population {
             cost: fit.cost,
             cost_at_truth: floor,
             ratio,
+            noise_cost: problem.objective.noise_cost(),
             success: ratio <= SUCCESS_RATIO,
             verdict: fit
                 .quality

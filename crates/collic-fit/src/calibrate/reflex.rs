@@ -16,11 +16,12 @@
 //! threshold), so the exact fine stage starts outside the exact law's
 //! narrow bowl.
 
+use super::super::options::REFLEX_RESTART_STARTS;
 use super::{
     chain, coarse_lm_options, delay_slices, dist, history_points, polish_exact, select_from,
     select_starts, Ctx, Evaluator, Fidelity, RefineResult, SlicePlan, StageReport,
 };
-use crate::checkpoint::{Journal, SOURCE_FINE_SMOOTHED, SOURCE_NARROW};
+use crate::checkpoint::{Journal, SOURCE_FINE_SMOOTHED, SOURCE_NARROW, SOURCE_RESTART};
 use crate::optim::{
     levenberg_marquardt, nelder_mead, BatchCost, Generation, LmOptions, Sliced, Stop,
 };
@@ -300,3 +301,281 @@ pub(super) fn polish(
 
 /// Iterations of the smoothed fine-step Levenberg–Marquardt of [`polish`].
 const FINE_SMOOTHED_ITERATIONS: usize = 8;
+
+/// `restart_smoothing`'s valid widths.
+fn restart_widths(ctx: &Ctx<'_>) -> Vec<f64> {
+    ctx.opts
+        .restart_smoothing
+        .iter()
+        .copied()
+        .filter(|w| w.is_finite() && *w > 0.0)
+        .collect()
+}
+
+/// Whether [`restart`] runs after the fine results `fine`: a smoothed law
+/// with `restarts > 0` and restart widths, not cancelled, a noise estimate,
+/// and the best fine cost above `restart_ratio` times the noise cost.
+pub(super) fn restart_due(ctx: &Ctx<'_>, fine: &[RefineResult]) -> bool {
+    let opts = ctx.opts;
+    if opts.restarts == 0
+        || ctx.smoothing <= 0.0
+        || restart_widths(ctx).is_empty()
+        || ctx.cancelled()
+    {
+        return false;
+    }
+    let Some(noise) = ctx.problem.objective.noise_cost() else {
+        return false;
+    };
+    let noise = noise.max(ctx.target);
+    let best = fine
+        .iter()
+        .map(|r| r.best_cost)
+        .fold(f64::INFINITY, f64::min);
+    best.is_finite() && best > opts.restart_ratio * noise
+}
+
+/// The restart round of a reflex calibration: when the best exact fine
+/// cost (`fine`'s) stays above `restart_ratio` times the cost the trace's
+/// noise alone gives ([`restart_due`]), the best [`REFLEX_RESTART_STARTS`]
+/// mutually distant points of the fine results (best first) and of the
+/// multi-start / continuation results `local` (ranked on the narrowest
+/// continuation law) are refined at the fine step on the smoothed law of
+/// each width of `restart_smoothing` in turn (Levenberg–Marquardt, at most
+/// [`RESTART_ITERATIONS`] iterations each, in parallel); the best
+/// `fine_starts` distinct results, ranked on the narrowest of those laws
+/// (the exact cost cannot rank points outside its bowl, about 0.1 % wide),
+/// are taken further down that law's long threshold-delay valley
+/// (Levenberg–Marquardt, at most [`RESTART_LONG_ITERATIONS`] iterations,
+/// the fine stage's tolerances) and then polished on the exact law
+/// ([`polish_exact`]), in parallel.
+///
+/// Why (docs/calibration.md, "Session 7"): the misses of session 6 end in
+/// the right basin of the narrow smoothed law but a few percent (subject
+/// 16: 4 % in the threshold) to tens of percent (a low threshold, subject
+/// 24) from the exact law's narrow bowl, beyond the exact simplex's reach;
+/// the 3e-4 law is smooth at the fine step and its minimum lies within
+/// about 1 % of the exact law's (subject 16: 0.9 % from the truth, exact
+/// cost there 1.0 x the cost at the truth). Fits at the noise floor do not
+/// run it.
+///
+/// Returns `None` when the round does not run, else the polished results
+/// and the simulations spent (all counted with `evf`'s; the smoothed ones
+/// journalled as `SOURCE_RESTART + k`).
+pub(super) fn restart(
+    ctx: &Ctx<'_>,
+    journal: Option<&Arc<Journal>>,
+    evf: &Evaluator<'_>,
+    local: &[RefineResult],
+    fine: &[RefineResult],
+) -> Option<(Vec<RefineResult>, usize)> {
+    if !restart_due(ctx, fine) {
+        return None;
+    }
+    let opts = ctx.opts;
+    let debug = std::env::var_os("COLLIC_DEBUG_RESTART").is_some();
+    let evs: Vec<Evaluator<'_>> = restart_widths(ctx)
+        .iter()
+        .map(|w| Evaluator::new(ctx.problem, Fidelity::Fine, ctx.cancel).with_smoothing(*w))
+        .collect();
+    if let Some(j) = journal {
+        for (k, ev) in evs.iter().enumerate() {
+            ev.attach(j, SOURCE_RESTART + k as u32);
+        }
+    }
+    let before = evf.evaluations();
+    if debug {
+        for r in fine {
+            eprintln!("DBG fine {:?} {:.4}", r.best, r.best_cost);
+        }
+        for r in local {
+            eprintln!("DBG local {:?} {:.4}", r.best, r.best_cost);
+        }
+    }
+    // candidates: the fine results, then the multi-start / continuation
+    // results, each ranked by its own cost
+    let mut ranked_fine: Vec<&RefineResult> = fine.iter().collect();
+    ranked_fine.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+    let mut ranked_local: Vec<&RefineResult> = local.iter().collect();
+    ranked_local.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+    let mut cands: Vec<Vec<f64>> = vec![];
+    for r in ranked_fine.into_iter().chain(ranked_local) {
+        if cands.len() >= REFLEX_RESTART_STARTS {
+            break;
+        }
+        let u = ctx.map.to_u(&r.best);
+        if r.best_cost.is_finite()
+            && cands
+                .iter()
+                .all(|c| dist(&ctx.map.to_u(c), &u) >= 0.25 * opts.start_radius)
+        {
+            cands.push(r.best.clone());
+        }
+    }
+    let lm = LmOptions {
+        max_iterations: RESTART_ITERATIONS,
+        ..coarse_lm_options(opts)
+    };
+    let mut smoothed: Vec<RefineResult> = cands
+        .into_iter()
+        .map(|x| RefineResult {
+            best: x,
+            best_cost: f64::INFINITY,
+            steps: vec![],
+            stop: Stop::Disabled,
+            evaluations: 0,
+        })
+        .collect();
+    for ev in &evs {
+        if ctx.cancelled() {
+            break;
+        }
+        smoothed = smoothed
+            .into_par_iter()
+            .map(
+                |r| match levenberg_marquardt(ev, ctx.bounds(), &r.best, &lm, ctx.start, None) {
+                    Ok(n) if n.result.best_cost.is_finite() => {
+                        if r.steps.is_empty() {
+                            n.result
+                        } else {
+                            chain(r, n.result)
+                        }
+                    }
+                    _ => r,
+                },
+            )
+            .collect();
+    }
+    // the best distinct ones on the narrowest law: to its minimum, then
+    // polished on the exact law
+    smoothed.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
+    if debug {
+        for r in &smoothed {
+            let s0 = r.steps.first().map(|s| (s.params.clone(), s.cost));
+            eprintln!(
+                "DBG restart cand {:?} -> {:?} cost {:.4} stop {:?} evals {}",
+                s0, r.best, r.best_cost, r.stop, r.evaluations
+            );
+        }
+    }
+    let mut picks: Vec<RefineResult> = vec![];
+    for r in smoothed {
+        if picks.len() >= opts.fine_starts.max(1) {
+            break;
+        }
+        let u = ctx.map.to_u(&r.best);
+        if r.best_cost.is_finite()
+            && picks
+                .iter()
+                .all(|c| dist(&ctx.map.to_u(&c.best), &u) >= 0.25 * opts.start_radius)
+        {
+            picks.push(r);
+        }
+    }
+    let long = LmOptions {
+        max_iterations: RESTART_LONG_ITERATIONS,
+        target_cost: 0.0,
+        ..opts.lm.clone()
+    };
+    let out: Vec<RefineResult> = match evs.last() {
+        Some(ev) if !ctx.cancelled() => picks
+            .into_par_iter()
+            .filter_map(|r| {
+                let x0 = r.best.clone();
+                let mut r = match levenberg_marquardt(ev, ctx.bounds(), &x0, &long, ctx.start, None) {
+                    Ok(n) if n.result.best_cost <= r.best_cost => chain(r, n.result),
+                    _ => r,
+                };
+                if let Some(s) = delay_scan(ctx, ev, &r.best) {
+                    if s.best_cost < r.best_cost {
+                        r = chain(r, s);
+                    }
+                }
+                let x = r.best.clone();
+                let c = evf.costs(std::slice::from_ref(&x))[0]?;
+                let p = polish_exact(ctx, evf, &x, c);
+                if debug {
+                    eprintln!(
+                        "DBG restart long LM {:?} -> {:?} smoothed {:.4} stop {:?} exact {:.4} -> polish {:?} {:.4}",
+                        x0, x, r.best_cost, r.stop, c, p.best, p.best_cost
+                    );
+                }
+                Some(chain(RefineResult { best_cost: c, ..r }, p))
+            })
+            .collect(),
+        _ => vec![],
+    };
+    let n: usize = evs.iter().map(|e| e.evaluations()).sum();
+    let diverged: usize = evs.iter().map(|e| e.diverged()).sum();
+    evf.restore_counts(evf.evaluations() + n, evf.diverged() + diverged);
+    Some((out, evf.evaluations() - before))
+}
+
+/// Iterations of each smoothed fine-step Levenberg–Marquardt search of
+/// [`restart`] (per width).
+const RESTART_ITERATIONS: usize = 10;
+/// Iterations of the further Levenberg–Marquardt search of [`restart`]
+/// on its narrowest law from its best candidates (the narrow law's
+/// threshold-delay valley is long and curved: subject 16's search was
+/// still descending after 10 iterations, 3.5 % from the minimum).
+const RESTART_LONG_ITERATIONS: usize = 40;
+
+/// Relative delay offsets of [`delay_scan`] (fractions of the delay).
+const DELAY_SCAN: [f64; 12] = [
+    -0.09, -0.075, -0.06, -0.045, -0.03, -0.015, 0.015, 0.03, 0.045, 0.06, 0.075, 0.09,
+];
+
+/// A scan along the delay on `ev`'s law from `x` (the restart round's
+/// narrowest law): the delay held at `x`'s times `1 + DELAY_SCAN[k]`, the
+/// other parameters fitted by Levenberg–Marquardt (at most 6 iterations)
+/// from `x`'s, all in parallel; then a free Levenberg–Marquardt search
+/// from the best slice. The narrow law's threshold-delay valley has local
+/// minima a few percent apart along the delay (subject 16: a search from
+/// 3.5 % off the minimum next to the truth stops there). `None` without a
+/// delay parameter.
+fn delay_scan(ctx: &Ctx<'_>, ev: &Evaluator<'_>, x: &[f64]) -> Option<RefineResult> {
+    let b = ctx.bounds();
+    let j = ctx
+        .problem
+        .free
+        .iter()
+        .position(|f| f.name == ctx.opts.delay_parameter)?;
+    if ctx.problem.dim() < 2 || ctx.cancelled() {
+        return None;
+    }
+    let lm = LmOptions {
+        max_iterations: 6,
+        ..coarse_lm_options(ctx.opts)
+    };
+    let best = DELAY_SCAN
+        .par_iter()
+        .filter_map(|o| {
+            let value = (x[j] * (1.0 + o)).clamp(b.lo()[j], b.hi()[j]);
+            let sliced = Sliced {
+                inner: ev,
+                index: j,
+                value,
+            };
+            let sb = sliced.bounds(b).ok()?;
+            let r = levenberg_marquardt(&sliced, &sb, &sliced.narrow(x), &lm, ctx.start, None)
+                .ok()?
+                .result;
+            r.best_cost
+                .is_finite()
+                .then(|| (sliced.widen(&r.best), r.best_cost))
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    let long = LmOptions {
+        max_iterations: RESTART_ITERATIONS,
+        target_cost: 0.0,
+        ..ctx.opts.lm.clone()
+    };
+    let r = levenberg_marquardt(ev, b, &best.0, &long, ctx.start, None).ok()?;
+    if std::env::var_os("COLLIC_DEBUG_RESTART").is_some() {
+        eprintln!(
+            "DBG delay scan from {:?}: best slice {:?} {:.4} -> {:?} {:.4}",
+            x, best.0, best.1, r.result.best, r.result.best_cost
+        );
+    }
+    Some(r.result)
+}
