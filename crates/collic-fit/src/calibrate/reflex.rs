@@ -347,8 +347,10 @@ pub(super) fn restart_due(ctx: &Ctx<'_>, fine: &[RefineResult]) -> bool {
 /// (the exact cost cannot rank points outside its bowl, about 0.1 % wide),
 /// are taken further down that law's long threshold-delay valley
 /// (Levenberg–Marquardt, at most [`RESTART_LONG_ITERATIONS`] iterations,
-/// the fine stage's tolerances) and then polished on the exact law
-/// ([`polish_exact`]), in parallel.
+/// the fine stage's tolerances), scanned along the delay on that law
+/// ([`delay_scan`]: the valley has local minima a few percent apart in the
+/// delay) and then polished on the exact law ([`polish_exact`]), in
+/// parallel.
 ///
 /// Why (docs/calibration.md, "Session 7"): the misses of session 6 end in
 /// the right basin of the narrow smoothed law but a few percent (subject
@@ -356,8 +358,11 @@ pub(super) fn restart_due(ctx: &Ctx<'_>, fine: &[RefineResult]) -> bool {
 /// 24) from the exact law's narrow bowl, beyond the exact simplex's reach;
 /// the 3e-4 law is smooth at the fine step and its minimum lies within
 /// about 1 % of the exact law's (subject 16: 0.9 % from the truth, exact
-/// cost there 1.0 x the cost at the truth). Fits at the noise floor do not
-/// run it.
+/// cost there 1.0 x the cost at the truth); the delay scan found subject
+/// 16's and 20's minima next to the truth 1.5 % and 7.5 % along the delay
+/// from where the searches had stopped (0.94 and 0.98 x the cost at the
+/// truth after the polish, from 1.43 and 2.36 x). Fits at the noise floor
+/// do not run it.
 ///
 /// Returns `None` when the round does not run, else the polished results
 /// and the simulations spent (all counted with `evf`'s; the smoothed ones
@@ -373,7 +378,6 @@ pub(super) fn restart(
         return None;
     }
     let opts = ctx.opts;
-    let debug = std::env::var_os("COLLIC_DEBUG_RESTART").is_some();
     let evs: Vec<Evaluator<'_>> = restart_widths(ctx)
         .iter()
         .map(|w| Evaluator::new(ctx.problem, Fidelity::Fine, ctx.cancel).with_smoothing(*w))
@@ -384,14 +388,6 @@ pub(super) fn restart(
         }
     }
     let before = evf.evaluations();
-    if debug {
-        for r in fine {
-            eprintln!("DBG fine {:?} {:.4}", r.best, r.best_cost);
-        }
-        for r in local {
-            eprintln!("DBG local {:?} {:.4}", r.best, r.best_cost);
-        }
-    }
     // candidates: the fine results, then the multi-start / continuation
     // results, each ranked by its own cost
     let mut ranked_fine: Vec<&RefineResult> = fine.iter().collect();
@@ -449,15 +445,6 @@ pub(super) fn restart(
     // the best distinct ones on the narrowest law: to its minimum, then
     // polished on the exact law
     smoothed.sort_by(|a, b| a.best_cost.total_cmp(&b.best_cost));
-    if debug {
-        for r in &smoothed {
-            let s0 = r.steps.first().map(|s| (s.params.clone(), s.cost));
-            eprintln!(
-                "DBG restart cand {:?} -> {:?} cost {:.4} stop {:?} evals {}",
-                s0, r.best, r.best_cost, r.stop, r.evaluations
-            );
-        }
-    }
     let mut picks: Vec<RefineResult> = vec![];
     for r in smoothed {
         if picks.len() >= opts.fine_starts.max(1) {
@@ -482,7 +469,8 @@ pub(super) fn restart(
             .into_par_iter()
             .filter_map(|r| {
                 let x0 = r.best.clone();
-                let mut r = match levenberg_marquardt(ev, ctx.bounds(), &x0, &long, ctx.start, None) {
+                let mut r = match levenberg_marquardt(ev, ctx.bounds(), &x0, &long, ctx.start, None)
+                {
                     Ok(n) if n.result.best_cost <= r.best_cost => chain(r, n.result),
                     _ => r,
                 };
@@ -494,12 +482,6 @@ pub(super) fn restart(
                 let x = r.best.clone();
                 let c = evf.costs(std::slice::from_ref(&x))[0]?;
                 let p = polish_exact(ctx, evf, &x, c);
-                if debug {
-                    eprintln!(
-                        "DBG restart long LM {:?} -> {:?} smoothed {:.4} stop {:?} exact {:.4} -> polish {:?} {:.4}",
-                        x0, x, r.best_cost, r.stop, c, p.best, p.best_cost
-                    );
-                }
                 Some(chain(RefineResult { best_cost: c, ..r }, p))
             })
             .collect(),
@@ -520,9 +502,11 @@ const RESTART_ITERATIONS: usize = 10;
 /// still descending after 10 iterations, 3.5 % from the minimum).
 const RESTART_LONG_ITERATIONS: usize = 40;
 
-/// Relative delay offsets of [`delay_scan`] (fractions of the delay).
-const DELAY_SCAN: [f64; 12] = [
-    -0.09, -0.075, -0.06, -0.045, -0.03, -0.015, 0.015, 0.03, 0.045, 0.06, 0.075, 0.09,
+/// Relative delay offsets of [`delay_scan`] (fractions of the delay):
+/// -15 % to +15 % in steps of 1.5 %.
+const DELAY_SCAN: [f64; 20] = [
+    -0.15, -0.135, -0.12, -0.105, -0.09, -0.075, -0.06, -0.045, -0.03, -0.015, 0.015, 0.03, 0.045,
+    0.06, 0.075, 0.09, 0.105, 0.12, 0.135, 0.15,
 ];
 
 /// A scan along the delay on `ev`'s law from `x` (the restart round's
@@ -571,11 +555,5 @@ fn delay_scan(ctx: &Ctx<'_>, ev: &Evaluator<'_>, x: &[f64]) -> Option<RefineResu
         ..ctx.opts.lm.clone()
     };
     let r = levenberg_marquardt(ev, b, &best.0, &long, ctx.start, None).ok()?;
-    if std::env::var_os("COLLIC_DEBUG_RESTART").is_some() {
-        eprintln!(
-            "DBG delay scan from {:?}: best slice {:?} {:.4} -> {:?} {:.4}",
-            x, best.0, best.1, r.result.best, r.result.best_cost
-        );
-    }
     Some(r.result)
 }
