@@ -447,10 +447,16 @@ fn reflex_fit_resumes_inside_its_restart_round() {
             "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
             "trace": {"name": "t.csv"},
         }),
-        &["fine", "restart", "uncertainty"],
+        // (a kill inside "fine" is reflex_fit_resumes_inside_its_simplex_and_polish's)
+        &["restart", "uncertainty"],
         |o| {
             assert!(o.restarts > 0 && !o.restart_smoothing.is_empty());
             o.restart_ratio = 0.0;
+            // the delay slices and the width continuation are covered by
+            // reflex_fit_resumes_inside_its_simplex_and_polish; without
+            // them the fit reaches its restart round in a third of the runs
+            o.delay_slice_width = 0.0;
+            o.smoothing_continuation.clear();
         },
     );
 }
