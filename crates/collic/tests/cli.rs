@@ -334,7 +334,10 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
         assert_eq!(row["beats_baseline"].as_bool().unwrap(), iso > base);
         for k in ["measured", "fitted"] {
             let v = row["stretch_mm"][k].as_f64();
-            assert!(v.is_some_and(|v| v.is_finite() && v.abs() < 500.0), "{k}: {row}");
+            assert!(
+                v.is_some_and(|v| v.is_finite() && v.abs() < 500.0),
+                "{k}: {row}"
+            );
         }
     }
     assert!(plots.join("my-set_7001.svg").is_file());
