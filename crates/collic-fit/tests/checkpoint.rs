@@ -415,17 +415,22 @@ fn journal_resumes_with(
     }
 }
 
+/// The small reflex fit of the journal resume tests.
+fn reflex_request() -> serde_json::Value {
+    serde_json::json!({
+        "controller": "reflex",
+        "scenario": "dil-braking",
+        "seed": 7,
+        "window": {"start_s": 1.0, "end_s": 1.4},
+        "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
+        "trace": {"name": "t.csv"},
+    })
+}
+
 #[test]
 fn reflex_fit_resumes_inside_its_simplex_and_polish() {
     journal_resumes(
-        serde_json::json!({
-            "controller": "reflex",
-            "scenario": "dil-braking",
-            "seed": 7,
-            "window": {"start_s": 1.0, "end_s": 1.4},
-            "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
-            "trace": {"name": "t.csv"},
-        }),
+        reflex_request(),
         &[
             "multi_start",
             "smoothing_continuation",
@@ -439,14 +444,7 @@ fn reflex_fit_resumes_inside_its_simplex_and_polish() {
 fn reflex_fit_resumes_inside_its_restart_round() {
     // restart_ratio 0: the restart round runs whatever the fit's cost
     journal_resumes_with(
-        serde_json::json!({
-            "controller": "reflex",
-            "scenario": "dil-braking",
-            "seed": 7,
-            "window": {"start_s": 1.0, "end_s": 1.4},
-            "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
-            "trace": {"name": "t.csv"},
-        }),
+        reflex_request(),
         // (a kill inside "fine" is reflex_fit_resumes_inside_its_simplex_and_polish's)
         &["restart", "uncertainty"],
         |o| {
