@@ -1664,7 +1664,12 @@ fn scaled_gauss_newton(
 ) -> RefineResult {
     let b = ctx.bounds();
     let d = x0.len();
-    let t0 = f.evaluations();
+    // Simulations this search asked for, counted here rather than read off
+    // `f`: `f` may be shared with searches running beside this one (the
+    // restart round polishes its picks in parallel), and a budget read off
+    // a shared counter would stop this search at a schedule-dependent
+    // point (a resumed fit would then differ from the uninterrupted one).
+    let mut used = 0usize;
     let mut steps = vec![crate::optim::RefineStep {
         iteration: 0,
         params: x0.to_vec(),
@@ -1677,13 +1682,15 @@ fn scaled_gauss_newton(
     let mut best = (x0.to_vec(), c0);
     let mut stop = Stop::FunctionTolerance;
     let ssq = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
-    let Some(Some(mut r_best)) = f.residuals(std::slice::from_ref(&best.0)).pop() else {
+    let first = f.residuals(std::slice::from_ref(&best.0)).pop();
+    used += usize::from(!f.cancelled());
+    let Some(Some(mut r_best)) = first else {
         return RefineResult {
             best: best.0,
             best_cost: c0,
             steps,
             stop: Stop::Cancelled,
-            evaluations: f.evaluations() - t0,
+            evaluations: used,
         };
     };
     best.1 = ssq(&r_best);
@@ -1698,7 +1705,7 @@ fn scaled_gauss_newton(
                 stop = Stop::TargetCost;
                 break 'scales;
             }
-            if f.evaluations() - t0 + 2 * d + 2 > max_evaluations {
+            if used + 2 * d + 2 > max_evaluations {
                 stop = Stop::MaxEvaluations;
                 break 'scales;
             }
@@ -1716,6 +1723,7 @@ fn scaled_gauss_newton(
                 }
             }
             let rs: Option<Vec<Vec<f64>>> = f.residuals(&pts).into_iter().collect();
+            used += pts.len();
             let Some(rs) = rs else {
                 stop = Stop::Cancelled;
                 break 'scales;
@@ -1788,6 +1796,7 @@ fn scaled_gauss_newton(
             };
             let tries = vec![trial(1.0), trial(0.5)];
             let rt: Option<Vec<Vec<f64>>> = f.residuals(&tries).into_iter().collect();
+            used += tries.len();
             let Some(rt) = rt else {
                 stop = Stop::Cancelled;
                 break 'scales;
@@ -1809,7 +1818,7 @@ fn scaled_gauss_newton(
                 cost: best.1,
                 projected_gradient: f64::NAN,
                 step_length: dist(&x, &best.0),
-                evaluations: f.evaluations() - t0,
+                evaluations: used,
                 elapsed_s: ctx.start.elapsed().as_secs_f64(),
             });
             if !stepped || best.1 > before * (1.0 - 1e-3) {
@@ -1823,7 +1832,7 @@ fn scaled_gauss_newton(
         best_cost: best.1,
         steps,
         stop,
-        evaluations: f.evaluations() - t0,
+        evaluations: used,
     }
 }
 

@@ -121,6 +121,27 @@ fn slices(ctx: &Ctx<'_>, ev: &Evaluator<'_>, generations: &[Generation]) -> Vec<
 /// the narrowest width (the fine stage ranks them at that width). Returns
 /// the results and the simulations spent; pushes a
 /// `smoothing_continuation` stage report.
+/// One evaluator per smoothing width of `widths` at `fidelity`, the `k`-th
+/// journalled (when there is a journal) under source `source + k`.
+fn smoothed_evaluators<'a>(
+    ctx: &Ctx<'a>,
+    journal: Option<&Arc<Journal>>,
+    fidelity: Fidelity,
+    widths: &[f64],
+    source: u32,
+) -> Vec<Evaluator<'a>> {
+    let evs: Vec<Evaluator<'a>> = widths
+        .iter()
+        .map(|w| Evaluator::new(ctx.problem, fidelity, ctx.cancel).with_smoothing(*w))
+        .collect();
+    if let Some(j) = journal {
+        for (k, ev) in evs.iter().enumerate() {
+            ev.attach(j, source + k as u32);
+        }
+    }
+    evs
+}
+
 pub(super) fn narrow(
     ctx: &Ctx<'_>,
     journal: Option<&Arc<Journal>>,
@@ -133,15 +154,7 @@ pub(super) fn narrow(
     if widths.is_empty() || local.is_empty() || ctx.cancelled() {
         return (local, 0);
     }
-    let evs: Vec<Evaluator<'_>> = widths
-        .iter()
-        .map(|w| Evaluator::new(ctx.problem, Fidelity::Search, ctx.cancel).with_smoothing(*w))
-        .collect();
-    if let Some(j) = journal {
-        for (k, ev) in evs.iter().enumerate() {
-            ev.attach(j, SOURCE_NARROW + k as u32);
-        }
-    }
+    let evs = smoothed_evaluators(ctx, journal, Fidelity::Search, &widths, SOURCE_NARROW);
     let refine = |ev: &Evaluator<'_>, r: RefineResult| -> RefineResult {
         if ev.cancelled() {
             return r;
@@ -378,15 +391,13 @@ pub(super) fn restart(
         return None;
     }
     let opts = ctx.opts;
-    let evs: Vec<Evaluator<'_>> = restart_widths(ctx)
-        .iter()
-        .map(|w| Evaluator::new(ctx.problem, Fidelity::Fine, ctx.cancel).with_smoothing(*w))
-        .collect();
-    if let Some(j) = journal {
-        for (k, ev) in evs.iter().enumerate() {
-            ev.attach(j, SOURCE_RESTART + k as u32);
-        }
-    }
+    let evs = smoothed_evaluators(
+        ctx,
+        journal,
+        Fidelity::Fine,
+        &restart_widths(ctx),
+        SOURCE_RESTART,
+    );
     let before = evf.evaluations();
     // candidates: the fine results, then the multi-start / continuation
     // results, each ranked by its own cost
