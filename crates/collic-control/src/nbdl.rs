@@ -1074,6 +1074,83 @@ pub fn distance_change(v0: [f64; 2], tilt: f64, dx: &[f64], dz: &[f64]) -> Vec<f
         .collect()
 }
 
+/// Window of [`accelerometer_check`] (s): from after the filter's start-up
+/// to the end of the rated window.
+pub const CHECK_WINDOW_S: [f64; 2] = [0.02, WINDOW_END_S];
+
+/// A residual of [`accelerometer_check`] above this fraction of the
+/// acceleration's own RMS marks the channel as inconsistent.
+pub const CHECK_FLAG_RATIO: f64 = 0.25;
+
+/// How well one head displacement channel of a run agrees with the run's
+/// accelerometers (see [`accelerometer_check`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ChannelCheck {
+    /// The rated channel (`head_x_rel_t1_mm`, `head_z_rel_t1_mm`,
+    /// `head_roty_deg`).
+    pub channel: &'static str,
+    /// RMS over [`CHECK_WINDOW_S`] of the second derivative of the
+    /// displacement minus the measured acceleration (m/s^2, rad/s^2 for
+    /// the rotation).
+    pub residual_rms: f64,
+    /// RMS of the measured acceleration over the same window (same unit).
+    pub signal_rms: f64,
+    /// `residual_rms > CHECK_FLAG_RATIO * signal_rms`.
+    pub inconsistent: bool,
+}
+
+/// The run's own consistency check of its head kinematics, as the data
+/// README establishes the conventions: for head x and z relative to T1,
+/// `d2(head_rel_t1)/dt2` against `head_a - t1_a` (both inertial, sled
+/// axes); for the rotation, `d2(head_roty)/dt2` against `head_alphay`.
+/// Every signal is CFC 60 filtered first ([`cfc_filter`], the T1 channels'
+/// filter), so both sides see the same bandwidth. A channel whose residual
+/// is a large part of its acceleration disagrees with its own
+/// accelerometers: a fit to it rates the instrumentation, not the person.
+/// Channels whose accelerometers the file does not carry are left out. No
+/// model or fit is involved, so it can be run on any folder first.
+pub fn accelerometer_check(run: &RunFile) -> Vec<ChannelCheck> {
+    let dt = run.dt();
+    let f = |x: &[f64]| cfc_filter(x, dt, T1_FILTER_CFC);
+    let window: Vec<usize> = (0..run.t.len())
+        .filter(|&i| {
+            let t = run.t[i] - run.t[0];
+            (CHECK_WINDOW_S[0] - 1e-9..=CHECK_WINDOW_S[1] + 1e-9).contains(&t)
+        })
+        .collect();
+    let rms = |v: &[f64]| {
+        (window.iter().map(|&i| v[i] * v[i]).sum::<f64>() / window.len().max(1) as f64).sqrt()
+    };
+    let mut out = vec![];
+    let mut check = |channel: &'static str, disp: &[f64], acc: Vec<f64>| {
+        let acc = f(&acc);
+        let d2 = second_derivative(&f(disp), dt);
+        let res: Vec<f64> = d2.iter().zip(&acc).map(|(a, b)| a - b).collect();
+        let (residual_rms, signal_rms) = (rms(&res), rms(&acc));
+        out.push(ChannelCheck {
+            channel,
+            residual_rms,
+            signal_rms,
+            inconsistent: residual_rms > CHECK_FLAG_RATIO * signal_rms,
+        });
+    };
+    if window.is_empty() || run.t.len() < 3 {
+        return out;
+    }
+    for (channel, axis) in [("head_x_rel_t1_mm", "x"), ("head_z_rel_t1_mm", "z")] {
+        let disp = run.column(&format!("head_{axis}_rel_t1"));
+        let head = run.column(&format!("head_a{axis}"));
+        let t1 = run.column(&format!("t1_a{axis}"));
+        if let (Some(d), Some(h), Some(t)) = (disp, head, t1) {
+            check(channel, d, h.iter().zip(t).map(|(h, t)| h - t).collect());
+        }
+    }
+    if let (Some(d), Some(a)) = (run.column("head_roty"), run.column("head_alphay")) {
+        check("head_roty_deg", d, a.to_vec());
+    }
+    out
+}
+
 /// The model's initial head point minus T1 point (m; ground x and y, the
 /// sled's x forward and z up) in the neutral posture, for the points of
 /// `opts`. Errors name a missing marker.
@@ -1407,6 +1484,46 @@ mod tests {
             let est = estimate_tilt(&run, v0).unwrap().to_degrees();
             assert!((est - alpha).abs() < 0.05, "{alpha}: {est}");
         }
+    }
+
+    /// Displacements that are the double integral of their accelerations
+    /// pass the check; a displacement channel that is not (here z carries
+    /// another motion) is flagged, and missing accelerometers leave their
+    /// channel out.
+    #[test]
+    fn the_accelerometer_check_flags_a_channel_that_disagrees() {
+        let dt = 5e-4;
+        let t: Vec<f64> = (0..600).map(|i| i as f64 * dt).collect();
+        let w = 2.0 * std::f64::consts::PI * 4.0;
+        let pos = |a: f64, t: f64| a * (1.0 - (w * t).cos());
+        let acc = |a: f64, t: f64| a * w * w * (w * t).cos();
+        let col = |f: &dyn Fn(f64) -> f64| t.iter().map(|&t| f(t)).collect::<Vec<f64>>();
+        let mut run = RunFile {
+            source: "synthetic".into(),
+            t: t.clone(),
+            columns: vec![
+                ("head_x_rel_t1".into(), col(&|t| pos(0.1, t))),
+                ("head_ax".into(), col(&|t| acc(0.1, t) + 3.0)),
+                ("t1_ax".into(), col(&|_| 3.0)),
+                ("head_z_rel_t1".into(), col(&|t| pos(-0.05, t))),
+                ("head_az".into(), col(&|t| acc(0.05, t))),
+                ("t1_az".into(), col(&|_| 0.0)),
+            ],
+        };
+        let c = accelerometer_check(&run);
+        assert_eq!(c.len(), 2, "{c:?}");
+        assert_eq!(c[0].channel, "head_x_rel_t1_mm");
+        assert!(
+            !c[0].inconsistent && c[0].residual_rms < 0.02 * c[0].signal_rms,
+            "{c:?}"
+        );
+        assert!(
+            c[1].inconsistent && c[1].residual_rms > c[1].signal_rms,
+            "{c:?}"
+        );
+        run.columns.retain(|(n, _)| n != "head_az");
+        let c = accelerometer_check(&run);
+        assert_eq!(c.len(), 1, "{c:?}");
     }
 
     #[test]

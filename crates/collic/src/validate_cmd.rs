@@ -217,6 +217,8 @@ struct Run {
     scenario: Scenario,
     /// Initial inclination (rad).
     tilt: f64,
+    /// The run file's own accelerometer check of its head channels.
+    checks: Vec<nbdl::ChannelCheck>,
 }
 
 fn point_options(fit: &FitSettings) -> Result<NbdlOptions> {
@@ -273,10 +275,10 @@ fn load_runs(
                     tilt: t,
                     ..opts.clone()
                 };
-                Ok((nbdl::scenario(&r, &o)?, t))
+                Ok((nbdl::scenario(&r, &o)?, t, nbdl::accelerometer_check(&r)))
             });
             match sc {
-                Ok((scenario, tilt)) => {
+                Ok((scenario, tilt, checks)) => {
                     let label = nbdl::run_number(&path)
                         .map(|r| r.to_string())
                         .unwrap_or_else(|| {
@@ -290,6 +292,7 @@ fn load_runs(
                         label,
                         scenario,
                         tilt,
+                        checks,
                     });
                 }
                 Err(e) => {
@@ -485,6 +488,8 @@ struct RunReport {
     /// of largest magnitude of `nbdl::distance_change`), measured and
     /// fitted; `None` without both head x and z channels.
     stretch_mm: Option<Stretch>,
+    /// The run file's accelerometer check (`nbdl::accelerometer_check`).
+    accelerometer_check: Vec<nbdl::ChannelCheck>,
     simulations: usize,
     wall_s: f64,
     #[serde(skip)]
@@ -496,6 +501,34 @@ struct RunReport {
 struct Stretch {
     measured: f64,
     fitted: f64,
+}
+
+/// `accelerometer check (...): x 0.15 g of 3.1 g, ...`: each channel's
+/// residual and acceleration RMS, `INCONSISTENT` where flagged.
+fn check_line(checks: &[nbdl::ChannelCheck]) -> String {
+    let per: Vec<String> = checks
+        .iter()
+        .map(|c| {
+            let (scale, unit) = if c.channel == "head_roty_deg" {
+                (1.0, "rad/s2")
+            } else {
+                (collic_control::scenario::G, "g")
+            };
+            format!(
+                "{} {:.2} {unit} of {:.2} {unit}{}",
+                short(c.channel),
+                c.residual_rms / scale,
+                c.signal_rms / scale,
+                if c.inconsistent { " INCONSISTENT" } else { "" }
+            )
+        })
+        .collect();
+    format!(
+        "accelerometer check (RMS of d2(displacement)/dt2 minus acceleration, {:.0}-{:.0} ms): {}",
+        nbdl::CHECK_WINDOW_S[0] * 1e3,
+        nbdl::CHECK_WINDOW_S[1] * 1e3,
+        per.join(", ")
+    )
 }
 
 /// The sample of largest magnitude.
@@ -582,6 +615,9 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
         for (k, run) in folder.iter().enumerate() {
             if !selected(run) {
                 continue;
+            }
+            if !run.checks.is_empty() {
+                println!("{} {}: {}", run.folder, run.label, check_line(&run.checks));
             }
             let mut run_rows = vec![];
             for c in &controllers {
@@ -730,6 +766,7 @@ fn report_row(
             .collect(),
         at_bound: fit.fitted.iter().filter(|p| p.at_bound).count(),
         stretch_mm: stretch(&curves, v0, run.tilt),
+        accelerometer_check: run.checks.clone(),
         simulations: fit.evaluations.total,
         wall_s: fit.wall_time.total_s,
         curves,

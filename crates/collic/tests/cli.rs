@@ -307,6 +307,19 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             assert!(line.contains(part), "{part}: {line}");
         }
     }
+    // Both runs pass their own accelerometer check on all three channels.
+    for run in ["my-set 7001: ", "my-set subject_b: "] {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with(run))
+            .unwrap_or_else(|| panic!("no accelerometer check for {run}:\n{out}"));
+        assert!(
+            line.contains("accelerometer check")
+                && ["x ", "z ", "rot "].iter().all(|p| line.contains(p))
+                && !line.contains("INCONSISTENT"),
+            "{line}"
+        );
+    }
     let last = out
         .lines()
         .rev()
@@ -332,6 +345,16 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             "{row}"
         );
         assert_eq!(row["beats_baseline"].as_bool().unwrap(), iso > base);
+        let checks = row["accelerometer_check"].as_array().unwrap();
+        assert_eq!(checks.len(), 3, "{row}");
+        for c in checks {
+            let (res, sig) = (c["residual_rms"].as_f64(), c["signal_rms"].as_f64());
+            assert!(
+                res.zip(sig).is_some_and(|(r, s)| r >= 0.0 && r < 0.25 * s)
+                    && c["inconsistent"] == false,
+                "{c}"
+            );
+        }
         for k in ["measured", "fitted"] {
             let v = row["stretch_mm"][k].as_f64();
             assert!(
