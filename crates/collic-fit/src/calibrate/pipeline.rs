@@ -1683,7 +1683,7 @@ fn scaled_gauss_newton(
     let mut stop = Stop::FunctionTolerance;
     let ssq = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
     let first = f.residuals(std::slice::from_ref(&best.0)).pop();
-    used += usize::from(!f.cancelled());
+    used += 1;
     let Some(Some(mut r_best)) = first else {
         return RefineResult {
             best: best.0,

@@ -107,20 +107,6 @@ fn slices(ctx: &Ctx<'_>, ev: &Evaluator<'_>, generations: &[Generation]) -> Vec<
         .collect()
 }
 
-/// Continuation in the smoothing width (and, at the first narrower width,
-/// in the delay): every distinct multi-start result is refined by a
-/// simplex (steps 5 % of each value, `4 start_iterations` iterations) at
-/// the search step on the smoothed law of each width of
-/// `smoothing_continuation` in turn (narrower than the global phases'
-/// width); at the first of them the delay slices ([`slices`]) are fitted
-/// too and the best `starts` mutually distant slice results (not within
-/// `start_radius` of a refined multi-start result) join the candidates
-/// and continue through the remaining widths. So the exact-law fine stage
-/// starts from the smoothed minimum closest to the exact law's, in the
-/// delay basin the narrow law prefers. The results' costs are those at
-/// the narrowest width (the fine stage ranks them at that width). Returns
-/// the results and the simulations spent; pushes a
-/// `smoothing_continuation` stage report.
 /// One evaluator per smoothing width of `widths` at `fidelity`, the `k`-th
 /// journalled (when there is a journal) under source `source + k`.
 fn smoothed_evaluators<'a>(
@@ -142,6 +128,20 @@ fn smoothed_evaluators<'a>(
     evs
 }
 
+/// Continuation in the smoothing width (and, at the first narrower width,
+/// in the delay): every distinct multi-start result is refined by a
+/// simplex (steps 5 % of each value, `4 start_iterations` iterations) at
+/// the search step on the smoothed law of each width of
+/// `smoothing_continuation` in turn (narrower than the global phases'
+/// width); at the first of them the delay slices ([`slices`]) are fitted
+/// too and the best `starts` mutually distant slice results (not within
+/// `start_radius` of a refined multi-start result) join the candidates
+/// and continue through the remaining widths. So the exact-law fine stage
+/// starts from the smoothed minimum closest to the exact law's, in the
+/// delay basin the narrow law prefers. The results' costs are those at
+/// the narrowest width (the fine stage ranks them at that width). Returns
+/// the results and the simulations spent; pushes a
+/// `smoothing_continuation` stage report.
 pub(super) fn narrow(
     ctx: &Ctx<'_>,
     journal: Option<&Arc<Journal>>,
