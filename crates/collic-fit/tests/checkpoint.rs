@@ -415,14 +415,17 @@ fn journal_resumes_with(
     }
 }
 
-/// The small reflex fit of the journal resume tests.
+/// The small reflex fit of the journal resume tests, at a 2.5 ms fine step
+/// (half the 5 ms search step, instead of the default 0.5 ms): the same
+/// stages and journal at a quarter of the fine stages' RK4 steps; these
+/// tests check the resume, not the fit.
 fn reflex_request() -> serde_json::Value {
     serde_json::json!({
         "controller": "reflex",
         "scenario": "dil-braking",
         "seed": 7,
         "window": {"start_s": 1.0, "end_s": 1.4},
-        "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12},
+        "optimiser": {"swarm_size": 6, "generations": 3, "stall": 0, "refine_iterations": 12, "dt": 0.0025},
         "trace": {"name": "t.csv"},
     })
 }

@@ -104,8 +104,10 @@ pub struct FitSettings {
     pub runs: Option<String>,
     /// Initial inclination of each run (thorax, neck and head about the T1
     /// point, forward positive): `auto` estimates it from the run's own
-    /// head-T1 kinematics (`collic_control::nbdl::estimate_tilt`), a number
-    /// is degrees for every run.
+    /// head-T1 kinematics (`collic_control::nbdl::estimate_tilt`), except
+    /// that a run whose head x or z displacement fails its accelerometer
+    /// check gets the median estimate of its folder's other runs; a
+    /// number is degrees for every run.
     #[arg(long, default_value = "auto")]
     pub tilt: String,
 }
@@ -217,8 +219,39 @@ struct Run {
     scenario: Scenario,
     /// Initial inclination (rad).
     tilt: f64,
+    /// Where [`Run::tilt`] comes from (see [`TiltSource`]).
+    tilt_source: TiltSource,
     /// The run file's own accelerometer check of its head channels.
     checks: Vec<nbdl::ChannelCheck>,
+}
+
+/// Where a run's initial inclination comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum TiltSource {
+    /// `--tilt DEG`.
+    Fixed,
+    /// `nbdl::estimate_tilt` on the run's own head-T1 displacements.
+    Estimate,
+    /// The median estimate of the folder's other runs: the run's head x or
+    /// z displacement fails its accelerometer check, and
+    /// `nbdl::estimate_tilt` reads exactly those displacements.
+    FolderMedian,
+}
+
+/// Whether a run's head x and z displacements pass their accelerometer
+/// check, so that [`nbdl::estimate_tilt`] can read them.
+fn displacements_trusted(checks: &[nbdl::ChannelCheck]) -> bool {
+    !checks
+        .iter()
+        .any(|c| c.inconsistent && c.channel != "head_roty_deg")
+}
+
+/// Median of a non-empty list.
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    (n > 0).then(|| 0.5 * (v[(n - 1) / 2] + v[n / 2]))
 }
 
 fn point_options(fit: &FitSettings) -> Result<NbdlOptions> {
@@ -264,21 +297,47 @@ fn load_runs(
             .file_name()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| dir.display().to_string());
-        let mut runs = vec![];
+        // First every file of the folder with its own inclination estimate
+        // and check, then the fallback for runs whose displacements fail
+        // the check (it needs the other runs' estimates).
+        let mut parsed = vec![];
         for path in files {
-            let sc = RunFile::load(&path).and_then(|r| {
-                let t = match tilt {
-                    Tilt::Auto => nbdl::estimate_tilt(&r, v0)?,
-                    Tilt::Fixed(t) => t,
+            let loaded = RunFile::load(&path).and_then(|r| {
+                let checks = nbdl::accelerometer_check(&r);
+                let (t, source) = match tilt {
+                    Tilt::Auto => (nbdl::estimate_tilt(&r, v0)?, TiltSource::Estimate),
+                    Tilt::Fixed(t) => (t, TiltSource::Fixed),
                 };
-                let o = NbdlOptions {
-                    tilt: t,
-                    ..opts.clone()
-                };
-                Ok((nbdl::scenario(&r, &o)?, t, nbdl::accelerometer_check(&r)))
+                Ok((r, t, source, checks))
             });
-            match sc {
-                Ok((scenario, tilt, checks)) => {
+            match loaded {
+                Ok(x) => parsed.push((path, x)),
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    failed += 1;
+                }
+            }
+        }
+        let trusted = median(
+            parsed
+                .iter()
+                .filter(|(_, (_, _, s, c))| *s == TiltSource::Estimate && displacements_trusted(c))
+                .map(|(_, (_, t, _, _))| *t)
+                .collect(),
+        );
+        let mut runs = vec![];
+        for (path, (r, mut t, mut source, checks)) in parsed {
+            if let (TiltSource::Estimate, Some(m)) = (source, trusted) {
+                if !displacements_trusted(&checks) {
+                    (t, source) = (m, TiltSource::FolderMedian);
+                }
+            }
+            let o = NbdlOptions {
+                tilt: t,
+                ..opts.clone()
+            };
+            match nbdl::scenario(&r, &o) {
+                Ok(scenario) => {
                     let label = nbdl::run_number(&path)
                         .map(|r| r.to_string())
                         .unwrap_or_else(|| {
@@ -291,7 +350,8 @@ fn load_runs(
                         path,
                         label,
                         scenario,
-                        tilt,
+                        tilt: t,
+                        tilt_source: source,
                         checks,
                     });
                 }
@@ -482,6 +542,9 @@ struct RunReport {
     beats_baseline: bool,
     /// Initial inclination of the run (deg).
     tilt_deg: f64,
+    /// Where `tilt_deg` comes from: `fixed`, `estimate` or
+    /// `folder-median`.
+    tilt_source: TiltSource,
     parameters: Vec<serde_json::Value>,
     at_bound: usize,
     /// Peak change of the head-T1 distance over the window (mm; the sample
@@ -618,6 +681,14 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             }
             if !run.checks.is_empty() {
                 println!("{} {}: {}", run.folder, run.label, check_line(&run.checks));
+            }
+            if run.tilt_source == TiltSource::FolderMedian {
+                println!(
+                    "{} {}: initial inclination {:.1} deg, the median estimate of the folder's other runs (a head displacement channel fails its accelerometer check)",
+                    run.folder,
+                    run.label,
+                    run.tilt.to_degrees()
+                );
             }
             let mut run_rows = vec![];
             for c in &controllers {
@@ -759,6 +830,7 @@ fn report_row(
         baseline_channels: base,
         beats_baseline: iso > baseline_iso,
         tilt_deg: run.tilt.to_degrees(),
+        tilt_source: run.tilt_source,
         parameters: fit
             .fitted
             .iter()
@@ -1323,7 +1395,14 @@ fn run_passive(a: PassiveArgs) -> Result<ExitCode> {
                 format!("{} deg for every run", a.fit.tilt)
             },
             runs.iter()
-                .map(|r| format!("{} {:.1} deg", r.label, r.tilt.to_degrees()))
+                .map(|r| {
+                    let median = if r.tilt_source == TiltSource::FolderMedian {
+                        " (folder median)"
+                    } else {
+                        ""
+                    };
+                    format!("{} {:.1} deg{median}", r.label, r.tilt.to_degrees())
+                })
                 .collect::<Vec<_>>()
                 .join(", ")
         ),

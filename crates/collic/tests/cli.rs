@@ -367,3 +367,83 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
     assert!(plots.join("my-set_subject_b.svg").is_file());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A run whose head z displacement is not the double integral of its own
+/// accelerometers (here: 1596's z channel tripled) fails its accelerometer
+/// check, so `--tilt auto` does not estimate its inclination from those
+/// displacements: it takes the median estimate of the folder's other runs
+/// (1593 -2.7 deg and 1596 13.6 deg, docs/validation.md), says so, and the
+/// report names the source. Tiny search budget: the test checks the
+/// inclination, not the fit.
+#[test]
+fn validate_nbdl_does_not_estimate_the_inclination_from_a_flagged_channel() {
+    let Some(sh) = shared() else { return };
+    let src = sh.join("data/nbdl-8g-frontal");
+    let dir = std::env::temp_dir().join(format!("collic-validate-tilt-{}", std::process::id()));
+    let runs = dir.join("set");
+    std::fs::create_dir_all(&runs).unwrap();
+    let read = |n: u32| std::fs::read_to_string(src.join(format!("nbdl_8g_frontal_run{n}.csv")));
+    let (Ok(a), Ok(b)) = (read(1593), read(1596)) else {
+        println!("SKIP: NBDL 8 g runs 1593/1596 not found");
+        return;
+    };
+    let z = b
+        .lines()
+        .next()
+        .and_then(|h| h.split(',').position(|c| c == "head_z_rel_t1_mm"))
+        .expect("head_z_rel_t1_mm column");
+    let tripled: Vec<String> = b
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut f: Vec<String> = l.split(',').map(str::to_string).collect();
+            if i > 0 {
+                f[z] = format!("{}", 3.0 * f[z].parse::<f64>().unwrap());
+            }
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(runs.join("run7001.csv"), a).unwrap();
+    std::fs::write(runs.join("run7002.csv"), b).unwrap();
+    std::fs::write(runs.join("run7003.csv"), tripled.join("\n") + "\n").unwrap();
+    let report = dir.join("report.json");
+    let (code, out, err) = collic(&[
+        "validate",
+        "nbdl",
+        runs.to_str().unwrap(),
+        "--runs",
+        "7003",
+        "--controller",
+        "pd",
+        "--swarm",
+        "4",
+        "--generations",
+        "1",
+        "--refine-iterations",
+        "1",
+        "-o",
+        report.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let check = out
+        .lines()
+        .find(|l| l.starts_with("set 7003: accelerometer check"))
+        .unwrap_or_else(|| panic!("no accelerometer check:\n{out}"));
+    assert!(
+        check.contains(" INCONSISTENT") && !check.contains("g INCONSISTENT, z"),
+        "only z is flagged: {check}"
+    );
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("set 7003: initial inclination ")
+                && l.contains("median estimate of the folder's other runs")),
+        "{out}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let row = &r["runs"][0];
+    assert_eq!(row["tilt_source"], "folder-median", "{row}");
+    let tilt = row["tilt_deg"].as_f64().unwrap();
+    assert!((tilt - 0.5 * (-2.7 + 13.6)).abs() < 0.15, "{tilt}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -404,7 +404,10 @@ fn reflex_job_killed_inside_its_simplex_resumes_on_sqlite() {
         json!({
             "subject": subject, "controller": "reflex", "scenario": "dil-braking",
             "objective": "mse", "seed": 21, "window": {"start_s": 1.0, "end_s": 1.4},
-            "optimiser": {"swarm_size": SWARM, "generations": 4, "stall": 0, "refine_iterations": 20},
+            // A 2.5 ms fine step (half the 5 ms search step, instead of the
+            // default 0.5 ms): the same stages and journal, a quarter of the
+            // fine stages' RK4 steps. The test checks the resume, not the fit.
+            "optimiser": {"swarm_size": SWARM, "generations": 4, "stall": 0, "refine_iterations": 20, "dt": 0.0025},
             "trace": {"format": "csv", "content": t}
         })
         .to_string()
