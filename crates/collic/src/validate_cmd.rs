@@ -106,8 +106,8 @@ pub struct FitSettings {
     /// point, forward positive): `auto` estimates it from the run's own
     /// head-T1 kinematics (`collic_control::nbdl::estimate_tilt`), except
     /// that a run whose head x or z displacement fails its accelerometer
-    /// check gets the median estimate of its folder's other runs; a
-    /// number is degrees for every run.
+    /// check gets the median estimate of its folder's other runs (its own
+    /// when no other run passes); a number is degrees for every run.
     #[arg(long, default_value = "auto")]
     pub tilt: String,
 }
@@ -247,7 +247,7 @@ fn displacements_trusted(checks: &[nbdl::ChannelCheck]) -> bool {
         .any(|c| c.inconsistent && c.channel != "head_roty_deg")
 }
 
-/// Median of a non-empty list.
+/// Median of a list (`None` when it is empty).
 fn median(mut v: Vec<f64>) -> Option<f64> {
     v.sort_by(f64::total_cmp);
     let n = v.len();
