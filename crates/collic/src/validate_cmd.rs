@@ -13,7 +13,9 @@
 //! calibrate` (objective `1 - ISO/TS 18571`, mean over head rotation and
 //! head x/z relative to T1, 0-250 ms every 1 ms), one fit per run. The
 //! baseline of a run is the mean of the *other* runs of the same folder,
-//! rated with the same channels, grid and metric. Printed per run and
+//! rated with the same channels, grid and metric; a run alone in its
+//! folder has none (printed as such, `null` in the report, and counted
+//! apart in the closing line). Printed per run and
 //! controller: ISO total and per channel, CORA, the parameters (a `*` marks
 //! a value at a bound), simulations, wall time and the baseline; then per
 //! folder and controller the means (per channel too), and the closing line
@@ -536,10 +538,12 @@ struct RunReport {
     iso: f64,
     cora: f64,
     channels: Vec<ChannelScore>,
-    baseline_iso: f64,
-    baseline_cora: f64,
+    /// Mean-of-others ISO; `None` for a run alone in its folder (no
+    /// baseline, and `baseline_channels` is empty).
+    baseline_iso: Option<f64>,
+    baseline_cora: Option<f64>,
     baseline_channels: Vec<ChannelScore>,
-    beats_baseline: bool,
+    beats_baseline: Option<bool>,
     /// Initial inclination of the run (deg).
     tilt_deg: f64,
     /// Where `tilt_deg` comes from: `fixed`, `estimate` or
@@ -631,13 +635,25 @@ fn mean_opt(v: &[ChannelScore], f: fn(&ChannelScore) -> Option<f64>) -> f64 {
     mean(v.iter().map(|c| f(c).unwrap_or(0.0)))
 }
 
-/// Baseline scores of run `k` of a folder on the fit's targets.
-fn baseline(folder: &[Run], k: usize, targets: &[Target]) -> (Vec<ChannelScore>, Vec<Vec<f64>>) {
+/// Baseline scores and curves of run `k` of a folder on the fit's
+/// targets; `None` when no other run of the folder has any of them (a run
+/// alone in its folder has no mean-of-others baseline).
+fn baseline(
+    folder: &[Run],
+    k: usize,
+    targets: &[Target],
+) -> Option<(Vec<ChannelScore>, Vec<Vec<f64>>)> {
     let scenarios: Vec<Scenario> = folder.iter().map(|r| r.scenario.clone()).collect();
+    let means: Vec<Option<Vec<f64>>> = targets
+        .iter()
+        .map(|t| nbdl::mean_of_others(&scenarios, k, &t.channel, &t.grid))
+        .collect();
+    if means.iter().all(Option::is_none) {
+        return None;
+    }
     let mut scores = vec![];
     let mut curves = vec![];
-    for t in targets {
-        let m = nbdl::mean_of_others(&scenarios, k, &t.channel, &t.grid);
+    for (t, m) in targets.iter().zip(means) {
         let m = m.unwrap_or_else(|| vec![0.0; t.grid.len()]);
         // The references are relative to their initial value already.
         let s = TargetScore::new("baseline", t, &m);
@@ -648,7 +664,7 @@ fn baseline(folder: &[Run], k: usize, targets: &[Target]) -> (Vec<ChannelScore>,
         });
         curves.push(m);
     }
-    (scores, curves)
+    Some((scores, curves))
 }
 
 fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
@@ -685,6 +701,14 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             if run.tilt_source == TiltSource::FolderMedian {
                 println!(
                     "{} {}: initial inclination {:.1} deg, the median estimate of the folder's other runs (a head displacement channel fails its accelerometer check)",
+                    run.folder,
+                    run.label,
+                    run.tilt.to_degrees()
+                );
+            } else if run.tilt_source == TiltSource::Estimate && !displacements_trusted(&run.checks)
+            {
+                println!(
+                    "{} {}: initial inclination {:.1} deg, its own estimate although a head displacement channel fails its accelerometer check (no other run of the folder passes it)",
                     run.folder,
                     run.label,
                     run.tilt.to_degrees()
@@ -797,7 +821,7 @@ fn report_row(
             cora: r.cora,
         })
         .collect();
-    let (base, base_curves) = baseline(folder, k, &case.targets);
+    let (base, base_curves) = baseline(folder, k, &case.targets).unwrap_or_default();
     let x: Vec<f64> = fit.fitted.iter().map(|p| p.value).collect();
     let sims = problem.signals(&x, Fidelity::Fine)?;
     let mut curves = vec![];
@@ -816,7 +840,8 @@ fn report_row(
         ));
     }
     let iso = mean_opt(&channels, |c| c.iso);
-    let baseline_iso = mean_opt(&base, |c| c.iso);
+    let has_baseline = !base.is_empty();
+    let baseline_iso = has_baseline.then(|| mean_opt(&base, |c| c.iso));
     Ok(RunReport {
         folder: run.folder.clone(),
         file: run.path.display().to_string(),
@@ -826,9 +851,9 @@ fn report_row(
         cora: mean_opt(&channels, |c| c.cora),
         channels,
         baseline_iso,
-        baseline_cora: mean_opt(&base, |c| c.cora),
+        baseline_cora: has_baseline.then(|| mean_opt(&base, |c| c.cora)),
         baseline_channels: base,
-        beats_baseline: iso > baseline_iso,
+        beats_baseline: baseline_iso.map(|b| iso > b),
         tilt_deg: run.tilt.to_degrees(),
         tilt_source: run.tilt_source,
         parameters: fit
@@ -894,8 +919,20 @@ fn row_line(r: &RunReport) -> String {
             )
         })
         .unwrap_or_default();
+    let base = match r.baseline_iso {
+        Some(b) => format!(
+            "mean-of-others {b:.3} ({}){}",
+            base.join(", "),
+            if r.beats_baseline == Some(true) {
+                ", beaten"
+            } else {
+                ", NOT beaten"
+            }
+        ),
+        None => "no mean-of-others baseline (no other run in the folder)".to_string(),
+    };
     format!(
-        "{} {} {} (tilt {:.1} deg): ISO {:.3} ({}), CORA {:.3} | mean-of-others {:.3} ({}){} | {} | {} sims, {:.1} s{stretch}",
+        "{} {} {} (tilt {:.1} deg): ISO {:.3} ({}), CORA {:.3} | {base} | {} | {} sims, {:.1} s{stretch}",
         r.folder,
         r.run,
         r.controller,
@@ -903,9 +940,6 @@ fn row_line(r: &RunReport) -> String {
         r.iso,
         per.join(", "),
         r.cora,
-        r.baseline_iso,
-        base.join(", "),
-        if r.beats_baseline { ", beaten" } else { ", NOT beaten" },
         params.join(", "),
         r.simulations,
         r.wall_s
@@ -920,12 +954,7 @@ fn summary_json(rs: &[&RunReport]) -> serde_json::Value {
                 rs.iter()
                     .map(|r| r.channels.get(j).and_then(|c| c.iso).unwrap_or(0.0)),
             );
-            let b = mean(rs.iter().map(|r| {
-                r.baseline_channels
-                    .get(j)
-                    .and_then(|c| c.iso)
-                    .unwrap_or(0.0)
-            }));
+            let b = baseline_channel_mean(rs, j);
             per.insert(
                 c.channel.clone(),
                 json!({"iso_mean": m, "baseline_iso_mean": b}),
@@ -936,8 +965,9 @@ fn summary_json(rs: &[&RunReport]) -> serde_json::Value {
         "runs": rs.len(),
         "iso_mean": mean(rs.iter().map(|r| r.iso)),
         "cora_mean": mean(rs.iter().map(|r| r.cora)),
-        "baseline_iso_mean": mean(rs.iter().map(|r| r.baseline_iso)),
-        "beats_baseline": rs.iter().filter(|r| r.beats_baseline).count(),
+        "baseline_iso_mean": baseline_mean(rs),
+        "runs_with_baseline": rs.iter().filter(|r| r.baseline_iso.is_some()).count(),
+        "beats_baseline": rs.iter().filter(|r| r.beats_baseline == Some(true)).count(),
         "parameters": rs.iter().map(|r| r.parameters.len()).sum::<usize>(),
         "at_bound": rs.iter().map(|r| r.at_bound).sum::<usize>(),
         "channels": per,
@@ -960,15 +990,46 @@ fn best_per_run(rows: &[RunReport]) -> Vec<&RunReport> {
     best
 }
 
+/// Mean mean-of-others ISO over the runs that have a baseline (`None`
+/// when none has).
+fn baseline_mean(rs: &[&RunReport]) -> Option<f64> {
+    let v: Vec<f64> = rs.iter().filter_map(|r| r.baseline_iso).collect();
+    (!v.is_empty()).then(|| mean(v))
+}
+
+/// Mean mean-of-others ISO of channel `j` over the runs that have a
+/// baseline (an undefined rating counts as 0, as in [`mean_opt`]).
+fn baseline_channel_mean(rs: &[&RunReport], j: usize) -> Option<f64> {
+    let v: Vec<f64> = rs
+        .iter()
+        .filter(|r| r.baseline_iso.is_some())
+        .map(|r| {
+            r.baseline_channels
+                .get(j)
+                .and_then(|c| c.iso)
+                .unwrap_or(0.0)
+        })
+        .collect();
+    (!v.is_empty()).then(|| mean(v))
+}
+
 /// `N runs: ISO mean X, mean-of-others Y, beats baseline on K of N, P of Q
-/// parameters at a bound`.
+/// parameters at a bound`; runs alone in their folder have no baseline and
+/// are left out of `Y` and of the `of N` (`K of M (N - M alone in their
+/// folder)`).
 fn summary_line(rs: &[&RunReport]) -> String {
     let n = rs.len();
+    let with = rs.iter().filter(|r| r.baseline_iso.is_some()).count();
+    let of = if with == n {
+        format!("{n}")
+    } else {
+        format!("{with} ({} alone in their folder)", n - with)
+    };
     format!(
-        "{n} runs: ISO mean {:.3}, mean-of-others {:.3}, beats baseline on {} of {n}, {} of {} parameters at a bound",
+        "{n} runs: ISO mean {:.3}, mean-of-others {}, beats baseline on {} of {of}, {} of {} parameters at a bound",
         mean(rs.iter().map(|r| r.iso)),
-        mean(rs.iter().map(|r| r.baseline_iso)),
-        rs.iter().filter(|r| r.beats_baseline).count(),
+        fmt_opt(baseline_mean(rs)),
+        rs.iter().filter(|r| r.beats_baseline == Some(true)).count(),
         rs.iter().map(|r| r.at_bound).sum::<usize>(),
         rs.iter().map(|r| r.parameters.len()).sum::<usize>(),
     )
@@ -984,21 +1045,14 @@ fn channel_means(rs: &[&RunReport]) -> String {
                 .iter()
                 .enumerate()
                 .map(|(j, c)| {
-                    let m = |base: bool| {
-                        mean(rs.iter().map(|r| {
-                            let v = if base {
-                                &r.baseline_channels
-                            } else {
-                                &r.channels
-                            };
-                            v.get(j).and_then(|c| c.iso).unwrap_or(0.0)
-                        }))
-                    };
+                    let fit = mean(
+                        rs.iter()
+                            .map(|r| r.channels.get(j).and_then(|c| c.iso).unwrap_or(0.0)),
+                    );
                     format!(
-                        "{} {:.3} (others {:.3})",
+                        "{} {fit:.3} (others {})",
                         short(&c.channel),
-                        m(false),
-                        m(true)
+                        fmt_opt(baseline_channel_mean(rs, j))
                     )
                 })
                 .collect()

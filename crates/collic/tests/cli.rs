@@ -368,6 +368,99 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A run file with its `head_z_rel_t1_mm` column tripled: no longer the
+/// double integral of the run's own accelerometers.
+fn tripled_z(run: &str) -> String {
+    let z = run
+        .lines()
+        .next()
+        .and_then(|h| h.split(',').position(|c| c == "head_z_rel_t1_mm"))
+        .expect("head_z_rel_t1_mm column");
+    let lines: Vec<String> = run
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut f: Vec<String> = l.split(',').map(str::to_string).collect();
+            if i > 0 {
+                f[z] = format!("{}", 3.0 * f[z].parse::<f64>().unwrap());
+            }
+            f.join(",")
+        })
+        .collect();
+    lines.join("\n") + "\n"
+}
+
+/// A run alone in its folder has no mean-of-others baseline: the run line
+/// says so, the JSON has `baseline_iso` and `beats_baseline` null, and the
+/// closing line counts it apart instead of as beaten; with its z channel
+/// flagged and no other run to take a median from, its inclination is its
+/// own estimate, and the command says that too.
+#[test]
+fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
+    let Some(sh) = shared() else { return };
+    let Ok(b) =
+        std::fs::read_to_string(sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1596.csv"))
+    else {
+        println!("SKIP: NBDL 8 g run 1596 not found");
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("collic-validate-alone-{}", std::process::id()));
+    let runs = dir.join("alone");
+    std::fs::create_dir_all(&runs).unwrap();
+    std::fs::write(runs.join("run7003.csv"), tripled_z(&b)).unwrap();
+    let report = dir.join("report.json");
+    let (code, out, err) = collic(&[
+        "validate",
+        "nbdl",
+        runs.to_str().unwrap(),
+        "--controller",
+        "pd",
+        "--swarm",
+        "4",
+        "--generations",
+        "1",
+        "--refine-iterations",
+        "1",
+        "-o",
+        report.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("alone 7003: initial inclination ")
+                && l.contains("its own estimate although")),
+        "{out}"
+    );
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("alone 7003 pd"))
+        .unwrap_or_else(|| panic!("no run line:\n{out}"));
+    assert!(
+        line.contains("no mean-of-others baseline") && !line.contains("beaten"),
+        "{line}"
+    );
+    let last = out
+        .lines()
+        .rev()
+        .find(|l| l.contains(" runs: "))
+        .unwrap_or_default();
+    assert!(
+        last.starts_with("1 runs: ISO mean ")
+            && last
+                .contains("mean-of-others n/a, beats baseline on 0 of 0 (1 alone in their folder)"),
+        "{last}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let row = &r["runs"][0];
+    assert!(
+        row["baseline_iso"].is_null() && row["beats_baseline"].is_null(),
+        "{row}"
+    );
+    assert_eq!(row["tilt_source"], "estimate", "{row}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A run whose head z displacement is not the double integral of its own
 /// accelerometers (here: 1596's z channel tripled) fails its accelerometer
 /// check, so `--tilt auto` does not estimate its inclination from those
@@ -387,25 +480,9 @@ fn validate_nbdl_does_not_estimate_the_inclination_from_a_flagged_channel() {
         println!("SKIP: NBDL 8 g runs 1593/1596 not found");
         return;
     };
-    let z = b
-        .lines()
-        .next()
-        .and_then(|h| h.split(',').position(|c| c == "head_z_rel_t1_mm"))
-        .expect("head_z_rel_t1_mm column");
-    let tripled: Vec<String> = b
-        .lines()
-        .enumerate()
-        .map(|(i, l)| {
-            let mut f: Vec<String> = l.split(',').map(str::to_string).collect();
-            if i > 0 {
-                f[z] = format!("{}", 3.0 * f[z].parse::<f64>().unwrap());
-            }
-            f.join(",")
-        })
-        .collect();
+    std::fs::write(runs.join("run7003.csv"), tripled_z(&b)).unwrap();
     std::fs::write(runs.join("run7001.csv"), a).unwrap();
     std::fs::write(runs.join("run7002.csv"), b).unwrap();
-    std::fs::write(runs.join("run7003.csv"), tripled.join("\n") + "\n").unwrap();
     let report = dir.join("report.json");
     let (code, out, err) = collic(&[
         "validate",
