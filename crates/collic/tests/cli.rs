@@ -390,6 +390,33 @@ fn tripled_z(run: &str) -> String {
     lines.join("\n") + "\n"
 }
 
+/// `collic validate nbdl FOLDER --controller pd` with a tiny search budget
+/// (these tests check what the command reports, not the fit) and a JSON
+/// report, plus `extra` arguments.
+fn validate_pd_tiny(
+    folder: &std::path::Path,
+    report: &std::path::Path,
+    extra: &[&str],
+) -> (i32, String, String) {
+    let mut args = vec![
+        "validate",
+        "nbdl",
+        folder.to_str().unwrap(),
+        "--controller",
+        "pd",
+        "--swarm",
+        "4",
+        "--generations",
+        "1",
+        "--refine-iterations",
+        "1",
+        "-o",
+        report.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    collic(&args)
+}
+
 /// A run alone in its folder has no mean-of-others baseline: the run line
 /// says so, the JSON has `baseline_iso` and `beats_baseline` null, and the
 /// closing line counts it apart instead of as beaten; with its z channel
@@ -409,21 +436,7 @@ fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
     std::fs::create_dir_all(&runs).unwrap();
     std::fs::write(runs.join("run7003.csv"), tripled_z(&b)).unwrap();
     let report = dir.join("report.json");
-    let (code, out, err) = collic(&[
-        "validate",
-        "nbdl",
-        runs.to_str().unwrap(),
-        "--controller",
-        "pd",
-        "--swarm",
-        "4",
-        "--generations",
-        "1",
-        "--refine-iterations",
-        "1",
-        "-o",
-        report.to_str().unwrap(),
-    ]);
+    let (code, out, err) = validate_pd_tiny(&runs, &report, &[]);
     assert_eq!(code, 0, "{out}\n{err}");
     assert!(
         out.lines()
@@ -484,23 +497,7 @@ fn validate_nbdl_does_not_estimate_the_inclination_from_a_flagged_channel() {
     std::fs::write(runs.join("run7001.csv"), a).unwrap();
     std::fs::write(runs.join("run7002.csv"), b).unwrap();
     let report = dir.join("report.json");
-    let (code, out, err) = collic(&[
-        "validate",
-        "nbdl",
-        runs.to_str().unwrap(),
-        "--runs",
-        "7003",
-        "--controller",
-        "pd",
-        "--swarm",
-        "4",
-        "--generations",
-        "1",
-        "--refine-iterations",
-        "1",
-        "-o",
-        report.to_str().unwrap(),
-    ]);
+    let (code, out, err) = validate_pd_tiny(&runs, &report, &["--runs", "7003"]);
     assert_eq!(code, 0, "{out}\n{err}");
     let check = out
         .lines()
