@@ -320,11 +320,7 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             "{line}"
         );
     }
-    let last = out
-        .lines()
-        .rev()
-        .find(|l| l.contains(" runs: "))
-        .unwrap_or_default();
+    let last = closing_line(&out);
     assert!(
         last.starts_with("2 runs: ISO mean ")
             && last.contains(", mean-of-others ")
@@ -390,6 +386,14 @@ fn tripled_z(run: &str) -> String {
     lines.join("\n") + "\n"
 }
 
+/// The closing `N runs: ...` line of `collic validate nbdl` (empty if none).
+fn closing_line(out: &str) -> &str {
+    out.lines()
+        .rev()
+        .find(|l| l.contains(" runs: "))
+        .unwrap_or_default()
+}
+
 /// `collic validate nbdl FOLDER --controller pd` with a tiny search budget
 /// (these tests check what the command reports, not the fit) and a JSON
 /// report, plus `extra` arguments.
@@ -452,11 +456,7 @@ fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
         line.contains("no mean-of-others baseline") && !line.contains("beaten"),
         "{line}"
     );
-    let last = out
-        .lines()
-        .rev()
-        .find(|l| l.contains(" runs: "))
-        .unwrap_or_default();
+    let last = closing_line(&out);
     assert!(
         last.starts_with("1 runs: ISO mean ")
             && last
