@@ -156,6 +156,12 @@ pub struct NbdlArgs {
     /// path or a `sqlite:`/`postgres:` URL), for `collic cluster --db`.
     #[arg(long)]
     pub db: Option<String>,
+    /// Independent fits per run and controller, seeded `--seed`,
+    /// `seed + 1`, ...: the lowest cost is kept, and the report lists every
+    /// seed's cost, ISO and at-bound parameters (a many-seed check that a
+    /// fit on a bound is the landscape's, not the swarm's).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+    pub seeds: u64,
     /// Calibration settings.
     #[command(flatten)]
     pub fit: FitSettings,
@@ -517,6 +523,108 @@ fn fit_run(
     Ok((problem, fit))
 }
 
+/// One seed's fit of a run and controller (`--seeds`).
+#[derive(Debug, Clone, Serialize)]
+struct SeedFit {
+    seed: u64,
+    /// Final cost (`1 - ISO`, the objective).
+    cost: f64,
+    /// ISO/TS 18571, mean over the channels.
+    iso: f64,
+    /// Names of the parameters at a bound.
+    at_bound: Vec<String>,
+    simulations: usize,
+    wall_s: f64,
+}
+
+/// Fit one run with one controller `--seeds` times (seeds `--seed`,
+/// `--seed + 1`, ...) and keep the lowest cost (the first on a tie).
+fn fit_seeds(run: &Run, controller: &str, a: &NbdlArgs) -> Result<(Problem, Fit, Vec<SeedFit>)> {
+    let mut best: Option<(Problem, Fit)> = None;
+    let mut seeds = vec![];
+    for i in 0..a.seeds.max(1) {
+        let settings = FitSettings {
+            seed: a.fit.seed.wrapping_add(i),
+            ..a.fit.clone()
+        };
+        let (problem, fit) = fit_run(&run.path, run.tilt, controller, &a.model, &settings)
+            .with_context(|| {
+                format!(
+                    "fitting {} with {controller} (seed {})",
+                    run.path.display(),
+                    settings.seed
+                )
+            })?;
+        seeds.push(SeedFit {
+            seed: settings.seed,
+            cost: fit.cost,
+            iso: mean(fit.ratings.iter().map(|r| r.iso18571.unwrap_or(0.0))),
+            at_bound: fit
+                .fitted
+                .iter()
+                .filter(|p| p.at_bound)
+                .map(|p| p.name.clone())
+                .collect(),
+            simulations: fit.evaluations.total,
+            wall_s: fit.wall_time.total_s,
+        });
+        if best.as_ref().is_none_or(|(_, b)| fit.cost < b.cost) {
+            best = Some((problem, fit));
+        }
+    }
+    let (problem, fit) = best.context("--seeds must be at least 1")?;
+    Ok((problem, fit, seeds))
+}
+
+/// `  seeds 1-4: ISO 0.861, 0.860, ... (kept seed 1, spread 0.003); at a
+/// bound in every seed: k_p; in some: tau`.
+fn seeds_line(r: &RunReport) -> String {
+    let s = &r.seed_fits;
+    let (Some(first), Some(last)) = (s.first(), s.last()) else {
+        return String::new();
+    };
+    let isos: Vec<String> = s.iter().map(|f| format!("{:.3}", f.iso)).collect();
+    let lo = s.iter().map(|f| f.iso).fold(f64::INFINITY, f64::min);
+    let hi = s.iter().map(|f| f.iso).fold(f64::NEG_INFINITY, f64::max);
+    let kept = s
+        .iter()
+        .min_by(|a, b| a.cost.total_cmp(&b.cost))
+        .map_or(first.seed, |f| f.seed);
+    let mut all: Vec<&str> = vec![];
+    let mut some: Vec<&str> = vec![];
+    for p in &r.parameters {
+        let name = p["name"].as_str().unwrap_or("?");
+        let n = s
+            .iter()
+            .filter(|f| f.at_bound.iter().any(|b| b == name))
+            .count();
+        if n == s.len() {
+            all.push(name);
+        } else if n > 0 {
+            some.push(name);
+        }
+    }
+    let list = |v: &[&str]| {
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.join(", ")
+        }
+    };
+    format!(
+        "{} {} {}: seeds {}-{}: ISO {} (kept seed {kept}, spread {:.3}); at a bound in every seed: {}; in some: {}",
+        r.folder,
+        r.run,
+        r.controller,
+        first.seed,
+        last.seed,
+        isos.join(", "),
+        hi - lo,
+        list(&all),
+        list(&some)
+    )
+}
+
 /// Channel score of one run: fit or baseline.
 #[derive(Debug, Clone, Serialize)]
 struct ChannelScore {
@@ -557,8 +665,11 @@ struct RunReport {
     stretch_mm: Option<Stretch>,
     /// The run file's accelerometer check (`nbdl::accelerometer_check`).
     accelerometer_check: Vec<nbdl::ChannelCheck>,
+    /// Simulations and wall time: the totals over `seed_fits`.
     simulations: usize,
     wall_s: f64,
+    /// Every seed's fit (`--seeds`; the row reports the lowest cost).
+    seed_fits: Vec<SeedFit>,
     #[serde(skip)]
     curves: Vec<Curve>,
 }
@@ -716,10 +827,15 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             }
             let mut run_rows = vec![];
             for c in &controllers {
-                let (problem, fit) = fit_run(&run.path, run.tilt, c, &a.model, &a.fit)
-                    .with_context(|| format!("fitting {} with {c}", run.path.display()))?;
-                let row = report_row(folder, k, run, c, &problem, &fit, v0)?;
+                let (problem, fit, seed_fits) = fit_seeds(run, c, &a)?;
+                let mut row = report_row(folder, k, run, c, &problem, &fit, v0)?;
+                row.simulations = seed_fits.iter().map(|s| s.simulations).sum();
+                row.wall_s = seed_fits.iter().map(|s| s.wall_s).sum();
+                row.seed_fits = seed_fits;
                 println!("{}", row_line(&row));
+                if a.seeds > 1 {
+                    println!("{}", seeds_line(&row));
+                }
                 if a.db.is_some() {
                     sets.push((
                         format!("nbdl-{}", run.label),
@@ -779,7 +895,7 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             "t1_point": opts.t1.name(),
             "initial_head_minus_t1_m": v0,
             "objective": "1 - ISO/TS 18571, mean over head_roty_deg, head_x_rel_t1_mm, head_z_rel_t1_mm, 0-0.25 s every 1 ms",
-            "settings": {"seed": a.fit.seed, "swarm": a.fit.swarm, "generations": a.fit.generations,
+            "settings": {"seed": a.fit.seed, "seeds": a.seeds, "swarm": a.fit.swarm, "generations": a.fit.generations,
                          "search_dt": a.fit.search_dt, "refine_iterations": a.fit.refine_iterations},
             "runs": rows,
             "summary": summary,
@@ -866,6 +982,7 @@ fn report_row(
         accelerometer_check: run.checks.clone(),
         simulations: fit.evaluations.total,
         wall_s: fit.wall_time.total_s,
+        seed_fits: vec![],
         curves,
     })
 }

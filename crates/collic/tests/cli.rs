@@ -474,6 +474,63 @@ fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `--seeds N` fits every run N times (seeds `--seed` .. `--seed + N - 1`)
+/// and keeps the lowest cost: the report lists every seed's fit, the row is
+/// the best seed's, its simulations are the total, and a line per run
+/// shows the spread and which parameters sit on a bound in every seed.
+/// `--seeds 0` is refused by name. Tiny search budget, so the seeds differ.
+#[test]
+fn validate_nbdl_with_seeds_keeps_the_lowest_cost_of_every_seed() {
+    let Some(sh) = shared() else { return };
+    let Ok(b) =
+        std::fs::read_to_string(sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1596.csv"))
+    else {
+        println!("SKIP: NBDL 8 g run 1596 not found");
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("collic-validate-seeds-{}", std::process::id()));
+    let runs = dir.join("seeds");
+    std::fs::create_dir_all(&runs).unwrap();
+    std::fs::write(runs.join("run1596.csv"), b).unwrap();
+    let report = dir.join("report.json");
+    let (code, out, err) = validate_pd_tiny(&runs, &report, &["--seed", "5", "--seeds", "3"]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("seeds 1596 pd: seeds 5-7: ISO "))
+        .unwrap_or_else(|| panic!("no seeds line:\n{out}"));
+    assert!(line.contains("; at a bound in every seed: "), "{line}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["settings"]["seeds"], 3, "{}", r["settings"]);
+    let row = &r["runs"][0];
+    let fits = row["seed_fits"].as_array().unwrap();
+    let seeds: Vec<u64> = fits.iter().map(|f| f["seed"].as_u64().unwrap()).collect();
+    assert_eq!(seeds, [5, 6, 7], "{row}");
+    let cost = |f: &serde_json::Value| f["cost"].as_f64().unwrap();
+    let best = fits
+        .iter()
+        .min_by(|a, b| cost(a).total_cmp(&cost(b)))
+        .unwrap();
+    assert!(
+        (row["iso"].as_f64().unwrap() - best["iso"].as_f64().unwrap()).abs() < 1e-12,
+        "the row is the lowest-cost seed's: {row}"
+    );
+    assert!(
+        fits.iter().any(|f| cost(f) != cost(best)),
+        "three seeds of a 4-particle, 1-generation swarm land apart: {row}"
+    );
+    let total: u64 = fits
+        .iter()
+        .map(|f| f["simulations"].as_u64().unwrap())
+        .sum();
+    assert_eq!(row["simulations"].as_u64(), Some(total), "{row}");
+    let (code, out, err) = validate_pd_tiny(&runs, &report, &["--seeds", "0"]);
+    assert_eq!(code, 2, "{out}\n{err}");
+    assert!(err.contains("--seeds"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A run whose head z displacement is not the double integral of its own
 /// accelerometers (here: 1596's z channel tripled) fails its accelerometer
 /// check, so `--tilt auto` does not estimate its inclination from those
