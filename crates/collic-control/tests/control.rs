@@ -1265,6 +1265,22 @@ fn the_shipped_nbdl_variant_is_nbdl_with_its_recorded_values() {
         }
     }
     assert_eq!(shipped.bodies, regenerated.bodies);
+    // The version names the values: regenerated from the recorded values it
+    // is the shipped one, and another value set gets another version.
+    assert_eq!(shipped.version, regenerated.version);
+    assert!(
+        shipped.version.starts_with("1.2-nbdl.") && shipped.version.len() == "1.2-nbdl.".len() + 8,
+        "{}",
+        shipped.version
+    );
+    let mut other = v.clone();
+    other[6] = if other[6] < 0.25 {
+        other[6] * 1.5
+    } else {
+        other[6] / 1.5
+    };
+    let other = nbdl_with(&base, &NbdlPassive::from_slice(&other).unwrap(), &[]).unwrap();
+    assert_ne!(other.version, shipped.version);
     let all = notes.join("\n");
     for must in [
         "NBDL passive fit: runs nbdl-8g-frontal/",

@@ -382,22 +382,28 @@ pub fn nbdl_with(base: &Model, p: &NbdlPassive, notes: &[String]) -> Result<Mode
              K = {k:.4} N m, S = {s:.5} rad (fitted on NBDL frontal runs); other axes as the impact variant"
         );
     }
+    let values = NbdlPassive::NAMES
+        .iter()
+        .zip(p.to_vec())
+        .map(|(n, v)| format!("{n} = {v:.5}"))
+        .collect::<Vec<_>>()
+        .join(", ");
     m.name = format!("{}-nbdl", base.name);
-    m.version = format!("{}-nbdl.1", base.version);
+    // The version names the values (as recorded, 5 decimals), so parameter
+    // sets fitted on two different variants never share a model version.
+    m.version = format!(
+        "{}-nbdl.{}",
+        base.version,
+        &crate::osim::sha256_hex(values.as_bytes())[..8]
+    );
     m.description = format!(
         "{} - NBDL variant: the impact variant with its design passive properties (end-of-range onset, K, S \
          per neck region in flexion-extension, bushing damping) fitted on NBDL frontal volunteer runs",
         base.description
     );
-    m.provenance.notes.push(format!(
-        "NBDL passive properties: {}.",
-        NbdlPassive::NAMES
-            .iter()
-            .zip(p.to_vec())
-            .map(|(n, v)| format!("{n} = {v:.5}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    ));
+    m.provenance
+        .notes
+        .push(format!("NBDL passive properties: {values}."));
     m.provenance.notes.extend(notes.iter().cloned());
     m.validate()?;
     Ok(m)
