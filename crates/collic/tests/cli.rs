@@ -421,6 +421,30 @@ fn validate_pd_tiny(
     collic(&args)
 }
 
+/// NBDL 8 g run 1596, passed through `edit`, written as `file` alone in a
+/// fresh folder `<tmp>/collic-validate-<tag>-<pid>/<tag>`: returns the
+/// scratch directory, the run folder and a report path in it; `None` (and
+/// a SKIP line) without the shared data.
+fn run1596_alone(
+    tag: &str,
+    file: &str,
+    edit: impl Fn(&str) -> String,
+) -> Option<(PathBuf, PathBuf, PathBuf)> {
+    let sh = shared()?;
+    let Ok(b) =
+        std::fs::read_to_string(sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1596.csv"))
+    else {
+        println!("SKIP: NBDL 8 g run 1596 not found");
+        return None;
+    };
+    let dir = std::env::temp_dir().join(format!("collic-validate-{tag}-{}", std::process::id()));
+    let runs = dir.join(tag);
+    std::fs::create_dir_all(&runs).unwrap();
+    std::fs::write(runs.join(file), edit(&b)).unwrap();
+    let report = dir.join("report.json");
+    Some((dir, runs, report))
+}
+
 /// A run alone in its folder has no mean-of-others baseline: the run line
 /// says so, the JSON has `baseline_iso` and `beats_baseline` null, and the
 /// closing line counts it apart instead of as beaten; with its z channel
@@ -428,18 +452,9 @@ fn validate_pd_tiny(
 /// own estimate, and the command says that too.
 #[test]
 fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
-    let Some(sh) = shared() else { return };
-    let Ok(b) =
-        std::fs::read_to_string(sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1596.csv"))
-    else {
-        println!("SKIP: NBDL 8 g run 1596 not found");
+    let Some((dir, runs, report)) = run1596_alone("alone", "run7003.csv", tripled_z) else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("collic-validate-alone-{}", std::process::id()));
-    let runs = dir.join("alone");
-    std::fs::create_dir_all(&runs).unwrap();
-    std::fs::write(runs.join("run7003.csv"), tripled_z(&b)).unwrap();
-    let report = dir.join("report.json");
     let (code, out, err) = validate_pd_tiny(&runs, &report, &[]);
     assert_eq!(code, 0, "{out}\n{err}");
     assert!(
@@ -481,18 +496,9 @@ fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
 /// `--seeds 0` is refused by name. Tiny search budget, so the seeds differ.
 #[test]
 fn validate_nbdl_with_seeds_keeps_the_lowest_cost_of_every_seed() {
-    let Some(sh) = shared() else { return };
-    let Ok(b) =
-        std::fs::read_to_string(sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1596.csv"))
-    else {
-        println!("SKIP: NBDL 8 g run 1596 not found");
+    let Some((dir, runs, report)) = run1596_alone("seeds", "run1596.csv", str::to_string) else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("collic-validate-seeds-{}", std::process::id()));
-    let runs = dir.join("seeds");
-    std::fs::create_dir_all(&runs).unwrap();
-    std::fs::write(runs.join("run1596.csv"), b).unwrap();
-    let report = dir.join("report.json");
     let (code, out, err) = validate_pd_tiny(&runs, &report, &["--seed", "5", "--seeds", "3"]);
     assert_eq!(code, 0, "{out}\n{err}");
     let line = out
