@@ -576,8 +576,8 @@ fn fit_seeds(run: &Run, controller: &str, a: &NbdlArgs) -> Result<(Problem, Fit,
     Ok((problem, fit, seeds))
 }
 
-/// `  seeds 1-4: ISO 0.861, 0.860, ... (kept seed 1, spread 0.003); at a
-/// bound in every seed: k_p; in some: tau`.
+/// `<folder> <run> <controller>: seeds 1-4: ISO 0.861, 0.860, ... (kept
+/// seed 1, spread 0.003); at a bound in every seed: k_p; in some: tau`.
 fn seeds_line(r: &RunReport) -> String {
     let s = &r.seed_fits;
     let (Some(first), Some(last)) = (s.first(), s.last()) else {
