@@ -35,7 +35,7 @@ pub use options::{
     REFLEX_RESTART_STARTS, REFLEX_SMOOTHING, REFLEX_SMOOTHING_CONTINUATION, REFLEX_STALL,
     REFLEX_STARTS, REFLEX_START_ITERATIONS,
 };
-pub use pipeline::{calibrate, calibrate_checkpointed};
+pub use pipeline::{calibrate, calibrate_checkpointed, AT_BOUND_FRACTION};
 pub use problem::{free_params, Fidelity, FreeParam, ModelInfo, Problem, DEFAULT_SEARCH_DT};
 pub use report::{Evaluations, Fit, FitHistory, FittedParam, StageReport, Uncertainty, WallTime};
 pub use smooth::SmoothReflex;

@@ -507,7 +507,8 @@ pub fn calibrate_checkpointed(
                 value: x[i],
                 lo: f.lo,
                 hi: f.hi,
-                at_bound: (x[i] - f.lo) <= 1e-6 * w || (f.hi - x[i]) <= 1e-6 * w,
+                at_bound: (x[i] - f.lo) <= AT_BOUND_FRACTION * w
+                    || (f.hi - x[i]) <= AT_BOUND_FRACTION * w,
                 std_error,
                 // g(x) ~ g(c) + H (x - c) from the stencil centred at c
                 gradient: hess
@@ -612,6 +613,12 @@ pub fn calibrate_checkpointed(
         },
     })
 }
+
+/// A fitted value within this fraction of its bound width from a bound is
+/// reported `at_bound` (and the quality verdict says so): 0.1 %, so that a
+/// value such as `k_d` 1.99999 of 2, which a refinement creeping along a
+/// flat valley leaves just short of the bound, counts as on it.
+pub const AT_BOUND_FRACTION: f64 = 1e-3;
 
 /// Generations of the swarm of a warm-started least-squares fit.
 pub const WARM_GENERATIONS: usize = 3;

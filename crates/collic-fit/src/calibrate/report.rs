@@ -21,7 +21,8 @@ pub struct FittedParam {
     pub lo: f64,
     /// Upper bound.
     pub hi: f64,
-    /// Within 1e-6 of the bound width from a bound.
+    /// Within [`AT_BOUND_FRACTION`](super::AT_BOUND_FRACTION)
+    /// (0.1 %) of the bound width from a bound.
     pub at_bound: bool,
     /// Approximate standard error (null when the Hessian is not positive definite).
     pub std_error: Option<f64>,
