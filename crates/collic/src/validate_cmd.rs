@@ -828,10 +828,7 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
             let mut run_rows = vec![];
             for c in &controllers {
                 let (problem, fit, seed_fits) = fit_seeds(run, c, &a)?;
-                let mut row = report_row(folder, k, run, c, &problem, &fit, v0)?;
-                row.simulations = seed_fits.iter().map(|s| s.simulations).sum();
-                row.wall_s = seed_fits.iter().map(|s| s.wall_s).sum();
-                row.seed_fits = seed_fits;
+                let row = report_row(folder, k, c, &problem, &fit, seed_fits, v0)?;
                 println!("{}", row_line(&row));
                 if a.seeds > 1 {
                     println!("{}", seeds_line(&row));
@@ -914,15 +911,20 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
     })
 }
 
+/// The report row of run `k` of `folder` fitted with `controller`: `fit`
+/// is the kept seed's fit of `problem`, `seed_fits` every seed's (their
+/// simulations and wall time are the row's), `v0` the model's initial
+/// head-minus-T1 vector.
 fn report_row(
     folder: &[Run],
     k: usize,
-    run: &Run,
     controller: &str,
     problem: &Problem,
     fit: &Fit,
+    seed_fits: Vec<SeedFit>,
     v0: [f64; 2],
 ) -> Result<RunReport> {
+    let run = folder.get(k).context("no such run in the folder")?;
     let case = problem
         .objective
         .cases
@@ -980,9 +982,9 @@ fn report_row(
         at_bound: fit.fitted.iter().filter(|p| p.at_bound).count(),
         stretch_mm: stretch(&curves, v0, run.tilt),
         accelerometer_check: run.checks.clone(),
-        simulations: fit.evaluations.total,
-        wall_s: fit.wall_time.total_s,
-        seed_fits: vec![],
+        simulations: seed_fits.iter().map(|s| s.simulations).sum(),
+        wall_s: seed_fits.iter().map(|s| s.wall_s).sum(),
+        seed_fits,
         curves,
     })
 }

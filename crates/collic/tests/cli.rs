@@ -289,10 +289,7 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
         "{err}"
     );
     for run in ["my-set 7001 pd", "my-set subject_b pd"] {
-        let line = out
-            .lines()
-            .find(|l| l.starts_with(run))
-            .unwrap_or_else(|| panic!("no line for {run}:\n{out}"));
+        let line = line_starting(&out, run);
         for part in [
             "ISO ",
             "rot ",
@@ -309,10 +306,7 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
     }
     // Both runs pass their own accelerometer check on all three channels.
     for run in ["my-set 7001: ", "my-set subject_b: "] {
-        let line = out
-            .lines()
-            .find(|l| l.starts_with(run))
-            .unwrap_or_else(|| panic!("no accelerometer check for {run}:\n{out}"));
+        let line = line_starting(&out, run);
         assert!(
             line.contains("accelerometer check")
                 && ["x ", "z ", "rot "].iter().all(|p| line.contains(p))
@@ -384,6 +378,14 @@ fn tripled_z(run: &str) -> String {
         })
         .collect();
     lines.join("\n") + "\n"
+}
+
+/// The first line of `out` that starts with `prefix` (the test fails,
+/// showing `out`, if there is none).
+fn line_starting<'a>(out: &'a str, prefix: &str) -> &'a str {
+    out.lines()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no line starting with `{prefix}`:\n{out}"))
 }
 
 /// The closing `N runs: ...` line of `collic validate nbdl` (empty if none).
@@ -463,10 +465,7 @@ fn validate_nbdl_on_a_run_alone_in_its_folder_has_no_baseline() {
                 && l.contains("its own estimate although")),
         "{out}"
     );
-    let line = out
-        .lines()
-        .find(|l| l.starts_with("alone 7003 pd"))
-        .unwrap_or_else(|| panic!("no run line:\n{out}"));
+    let line = line_starting(&out, "alone 7003 pd");
     assert!(
         line.contains("no mean-of-others baseline") && !line.contains("beaten"),
         "{line}"
@@ -501,10 +500,7 @@ fn validate_nbdl_with_seeds_keeps_the_lowest_cost_of_every_seed() {
     };
     let (code, out, err) = validate_pd_tiny(&runs, &report, &["--seed", "5", "--seeds", "3"]);
     assert_eq!(code, 0, "{out}\n{err}");
-    let line = out
-        .lines()
-        .find(|l| l.starts_with("seeds 1596 pd: seeds 5-7: ISO "))
-        .unwrap_or_else(|| panic!("no seeds line:\n{out}"));
+    let line = line_starting(&out, "seeds 1596 pd: seeds 5-7: ISO ");
     assert!(line.contains("; at a bound in every seed: "), "{line}");
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
@@ -562,10 +558,7 @@ fn validate_nbdl_does_not_estimate_the_inclination_from_a_flagged_channel() {
     let report = dir.join("report.json");
     let (code, out, err) = validate_pd_tiny(&runs, &report, &["--runs", "7003"]);
     assert_eq!(code, 0, "{out}\n{err}");
-    let check = out
-        .lines()
-        .find(|l| l.starts_with("set 7003: accelerometer check"))
-        .unwrap_or_else(|| panic!("no accelerometer check:\n{out}"));
+    let check = line_starting(&out, "set 7003: accelerometer check");
     assert!(
         check.contains(" INCONSISTENT") && !check.contains("g INCONSISTENT, z"),
         "only z is flagged: {check}"
