@@ -15,7 +15,7 @@
 //! | `t1_ax`, `t1_az` | T1 acceleration, inertial, sled X forward / Z up, gravity removed | `g`, `m_s2`, `mm_s2` | `t1_ax` |
 //! | `t1_x`, `t1_z` | T1 displacement relative to the sled, sled axes | `m`, `cm`, `mm` | yes |
 //! | `t1_roty` | T1 rotation relative to the sled, flexion positive | `deg`, `rad` | yes |
-//! | `head_x_rel_t1`, `head_z_rel_t1` | head point minus T1 point, sled axes | `m`, `cm`, `mm` | yes |
+//! | `head_x_rel_t1`, `head_z_rel_t1` | head point minus T1 point, sled axes | `m`, `cm`, `mm` | yes, unless `head_x`/`head_z` are given (then `head_x - t1_x`, `head_z - t1_z`) |
 //! | `head_roty` | head rotation relative to the sled, flexion positive | `deg`, `rad` | yes |
 //! | `head_x`, `head_z` | head point relative to the sled | `m`, `cm`, `mm` | no |
 //! | `head_ax`, `head_az` | head acceleration | `g`, `m_s2`, `mm_s2` | no |
@@ -144,6 +144,14 @@ const COLUMNS: [(&str, Kind, bool); 14] = [
     ("head_roty", Kind::Angle, true),
 ];
 
+/// Columns a file may leave out when it gives the two they derive from:
+/// (derived, head point relative to the sled, T1 relative to the sled),
+/// `derived = head - T1` (all three in sled axes).
+const DERIVED: [(&str, &str, &str); 2] = [
+    ("head_x_rel_t1", "head_x", "t1_x"),
+    ("head_z_rel_t1", "head_z", "t1_z"),
+];
+
 /// Every unit suffix any column may carry, longest first (so `_mm_s2` is
 /// not read as `_s2` nor `_mm` as `_m`).
 fn all_suffixes() -> Vec<&'static str> {
@@ -240,6 +248,9 @@ impl RunFile {
             column: col.map(str::to_string),
             message,
         };
+        // A byte-order mark (spreadsheet exports write one) is not part of
+        // the first column's name.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let mut lines = text
             .lines()
             .enumerate()
@@ -248,7 +259,7 @@ impl RunFile {
         let (hline, header) = lines
             .next()
             .ok_or_else(|| err(None, None, "empty file: no header line".into()))?;
-        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let names: Vec<&str> = header.split(',').map(field).collect();
         // (column index, base name, factor to SI) of every column.
         let mut cols: Vec<(usize, String, f64)> = vec![];
         for (i, name) in names.iter().enumerate() {
@@ -306,8 +317,14 @@ impl RunFile {
                 cols.push((i, base.to_string(), factor));
             }
         }
+        let has = |base: &str| cols.iter().any(|(_, b, _)| b == base);
         for (base, kind, needed) in COLUMNS {
-            if needed && !cols.iter().any(|(_, b, _)| b == base) {
+            // Head minus T1 can be derived from head and T1 relative to the
+            // sled (both in sled axes): `head_x_rel_t1 = head_x - t1_x`.
+            let derivable = DERIVED
+                .iter()
+                .any(|(d, h, t)| *d == base && has(h) && has(t));
+            if needed && !has(base) && !derivable {
                 let us: Vec<String> = kind
                     .units()
                     .iter()
@@ -327,7 +344,7 @@ impl RunFile {
         let mut data: Vec<Vec<f64>> = vec![vec![]; cols.len()];
         let mut line_of: Vec<usize> = vec![];
         for (ln, line) in lines {
-            let vals: Vec<&str> = line.split(',').map(str::trim).collect();
+            let vals: Vec<&str> = line.split(',').map(field).collect();
             if vals.len() < names.len() {
                 return Err(err(
                     Some(ln),
@@ -424,12 +441,21 @@ impl RunFile {
                 "every value is 0: the file holds no motion".into(),
             ));
         }
-        let columns = cols
+        let mut columns: Vec<(String, Vec<f64>)> = cols
             .iter()
             .zip(data)
             .filter(|((_, b, _), _)| b != "time")
             .map(|((_, b, _), d)| (b.clone(), d))
             .collect();
+        for (d, h, t1) in DERIVED {
+            let col = |b: &str| columns.iter().find(|(c, _)| c == b).map(|(_, v)| v);
+            if col(d).is_none() {
+                if let (Some(h), Some(t1)) = (col(h), col(t1)) {
+                    let v = h.iter().zip(t1).map(|(h, t)| h - t).collect();
+                    columns.push((d.to_string(), v));
+                }
+            }
+        }
         Ok(RunFile {
             source: source.to_string(),
             t,
@@ -461,6 +487,16 @@ impl RunFile {
     pub fn run_number(&self) -> Option<u32> {
         run_number(Path::new(&self.source))
     }
+}
+
+/// One comma-separated field: surrounding blanks and one pair of double
+/// quotes removed (`"time_s"` is `time_s`; no field of the format holds a
+/// comma, so quoting never has to protect one).
+fn field(f: &str) -> &str {
+    let f = f.trim();
+    f.strip_prefix('"')
+        .and_then(|g| g.strip_suffix('"'))
+        .map_or(f, str::trim)
 }
 
 fn parse_value(v: &str) -> Result<f64, String> {

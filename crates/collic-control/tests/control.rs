@@ -723,6 +723,45 @@ fn bad_scenario_input_names_the_field() {
         }
     }
     assert!((a.dt() - b.dt()).abs() < 1e-15);
+    // Spreadsheet exports: a byte-order mark, CRLF line ends and quoted
+    // fields read as the plain file.
+    let plain = nbdl_csv(&ok);
+    let quoted: Vec<String> = plain
+        .lines()
+        .map(|l| {
+            l.split(',')
+                .map(|f| format!("\"{f}\""))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect();
+    let export = format!("\u{feff}{}\r\n", quoted.join("\r\n"));
+    let c = collic_control::nbdl::RunFile::parse(&export, "c").unwrap();
+    assert_eq!(a.columns, c.columns);
+    assert_eq!(a.t, c.t);
+    // Head relative to the sled instead of head minus T1: derived as
+    // head - T1 (sled axes); a file with neither still names the column.
+    let sled = "time_s,t1_ax_g,t1_x_mm,t1_z_mm,t1_roty_deg,head_x_mm,head_z_mm,head_roty_deg\n\
+                0,0,0,0,0,0,0,0\n0.001,1,2,-1,0,5,3,0\n0.002,1,3,-2,1,7,1,1\n";
+    let d = collic_control::nbdl::RunFile::parse(sled, "d").unwrap();
+    for (name, want) in [
+        ("head_x_rel_t1", [0.0, 0.003, 0.004]),
+        ("head_z_rel_t1", [0.0, 0.004, 0.003]),
+    ] {
+        let got = d.column(name).unwrap();
+        assert!(
+            got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-15),
+            "{name}: {got:?}"
+        );
+    }
+    let e = err_of(
+        collic_control::nbdl::RunFile::parse(&sled.replace("head_z_mm", "head_y_mm"), "e")
+            .map_err(ControlError::from),
+    );
+    assert!(
+        e.contains("column `head_z_rel_t1`") && e.contains("missing"),
+        "{e}"
+    );
     // JSON: missing field, bad samples, NaN-like values, bad window.
     let good = serde_json::to_value(Scenario::builtin("jari-rear-3.6g", &BTreeMap::new()).unwrap())
         .unwrap();

@@ -1135,9 +1135,12 @@ fn baseline_channel_mean(rs: &[&RunReport], j: usize) -> Option<f64> {
 /// `N runs: ISO mean X, mean-of-others Y, beats baseline on K of N, P of Q
 /// parameters at a bound`; runs alone in their folder have no baseline and
 /// are left out of `Y` and of the `of N` (`K of M (N - M alone in their
-/// folder)`).
+/// folder)`); with no run, `0 runs: nothing was fitted`.
 fn summary_line(rs: &[&RunReport]) -> String {
     let n = rs.len();
+    if n == 0 {
+        return "0 runs: nothing was fitted".into();
+    }
     let with = rs.iter().filter(|r| r.baseline_iso.is_some()).count();
     let of = if with == n {
         format!("{n}")
