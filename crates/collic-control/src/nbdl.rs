@@ -1133,6 +1133,14 @@ pub struct ChannelCheck {
     pub signal_rms: f64,
     /// `residual_rms > CHECK_FLAG_RATIO * signal_rms`.
     pub inconsistent: bool,
+    /// Largest distance, from 0 to the end of [`CHECK_WINDOW_S`], between
+    /// the displacement (relative to its start) and the acceleration
+    /// integrated twice from rest (m, rad for the rotation). A gap of a few
+    /// mm over 250 ms means the displacement channel *is* the integrated
+    /// accelerometers, not an independent (e.g. film) measurement: it then
+    /// carries their errors, and agreeing with them proves nothing about
+    /// its geometry.
+    pub integrated_gap: f64,
 }
 
 /// The run's own consistency check of its head kinematics, as the data
@@ -1154,6 +1162,7 @@ pub fn accelerometer_check(run: &RunFile) -> Vec<ChannelCheck> {
             (CHECK_WINDOW_S[0] - 1e-9..=CHECK_WINDOW_S[1] + 1e-9).contains(&t)
         })
         .collect();
+    let last = window.last().copied().unwrap_or(0);
     let rms = |v: &[f64]| {
         (window.iter().map(|&i| v[i] * v[i]).sum::<f64>() / window.len().max(1) as f64).sqrt()
     };
@@ -1163,11 +1172,16 @@ pub fn accelerometer_check(run: &RunFile) -> Vec<ChannelCheck> {
         let d2 = second_derivative(&f(disp), dt);
         let res: Vec<f64> = d2.iter().zip(&acc).map(|(a, b)| a - b).collect();
         let (residual_rms, signal_rms) = (rms(&res), rms(&acc));
+        let twice = integrate(&integrate(&acc, dt), dt);
+        let integrated_gap = (0..=last)
+            .map(|i| (disp[i] - disp[0] - twice[i]).abs())
+            .fold(0.0, f64::max);
         out.push(ChannelCheck {
             channel,
             residual_rms,
             signal_rms,
             inconsistent: residual_rms > CHECK_FLAG_RATIO * signal_rms,
+            integrated_gap,
         });
     };
     if window.is_empty() || run.t.len() < 3 {
@@ -1557,6 +1571,10 @@ mod tests {
             c[1].inconsistent && c[1].residual_rms > c[1].signal_rms,
             "{c:?}"
         );
+        // x is its accelerometers integrated twice; z, of the wrong sign,
+        // ends up to 2 * 2 * 0.05 m away from them.
+        assert!(c[0].integrated_gap < 1e-3, "{c:?}");
+        assert!((c[1].integrated_gap - 0.2).abs() < 0.01, "{c:?}");
         run.columns.retain(|(n, _)| n != "head_az");
         let c = accelerometer_check(&run);
         assert_eq!(c.len(), 1, "{c:?}");

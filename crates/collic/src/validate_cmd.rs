@@ -687,13 +687,21 @@ fn check_line(checks: &[nbdl::ChannelCheck]) -> String {
     let per: Vec<String> = checks
         .iter()
         .map(|c| {
-            let (scale, unit) = if c.channel == "head_roty_deg" {
-                (1.0, "rad/s2")
+            let (scale, unit, gap) = if c.channel == "head_roty_deg" {
+                (
+                    1.0,
+                    "rad/s2",
+                    format!("{:.1} deg", c.integrated_gap.to_degrees()),
+                )
             } else {
-                (collic_control::scenario::G, "g")
+                (
+                    collic_control::scenario::G,
+                    "g",
+                    format!("{:.1} mm", c.integrated_gap * 1e3),
+                )
             };
             format!(
-                "{} {:.2} {unit} of {:.2} {unit}{}",
+                "{} {:.2} {unit} of {:.2} {unit}{} (integrated twice: within {gap})",
                 short(c.channel),
                 c.residual_rms / scale,
                 c.signal_rms / scale,
