@@ -86,7 +86,7 @@ enum Cmd {
         #[command(subcommand)]
         cmd: AnalyzeCmd,
     },
-    /// The demo job: settle the bundled model, run a braking pulse, write out/demo.csv.
+    /// The demo job: settle the bundled model, run a braking pulse (out/demo.csv), then calibrate PD to a demo trace through the service on SQLite (out/collic.db).
     Demo {
         /// Output folder.
         #[arg(long, default_value = "out")]

@@ -436,8 +436,12 @@ pub fn calibrate_checkpointed(
     // (Hessian, gradient, centre, method)
     type HessianAt = (Vec<Vec<f64>>, Vec<f64>, Vec<f64>, String);
     let hess: Option<HessianAt> = if opts.hessian_step > 0.0 && !ctx.cancelled() {
-        if problem.objective.metric == Metric::Mse && opts.local_method == LocalMethod::LeastSquares
-        {
+        // Every mean-squared-error fit has residuals, whatever its local
+        // method: J^T J is the least-squares curvature, positive
+        // semi-definite by construction, where the finite-difference
+        // Hessian of a jagged cost (the exact reflex law's switching
+        // instants) can come out indefinite at a true minimum.
+        if problem.objective.metric == Metric::Mse {
             gauss_newton(&ctx, &x, out.lm.as_ref())
         } else {
             fd_hessian(&ctx.evf, bounds, &x, opts.hessian_step).map(|(h, g, c)| {

@@ -140,6 +140,20 @@ fn reflex_second_subject_with_half_mm_noise_reaches_the_noise_floor() {
         assert!((p.value / t - 1.0).abs() < 0.10, "{n} = {} vs {t}", p.value);
     }
     check_in_bounds(&fit);
+    // The uncertainty of the exact (jagged) law's fit is the residuals'
+    // Gauss-Newton curvature, which a switching instant that jumps between
+    // RK4 stages cannot make indefinite (the cost's finite-difference
+    // Hessian could): a covariance exists, and any verdict it gives is
+    // about the parameters (here stim_max and delta_eps_lim trade off).
+    let q = fit.quality.as_ref().expect("quality");
+    assert!(
+        q.reasons.iter().all(|r| r.code != "hessian"),
+        "{}",
+        q.summary()
+    );
+    let u = fit.uncertainty.as_ref().expect("uncertainty");
+    assert!(u.covariance.is_some(), "{}", q.summary());
+    assert!(u.method.starts_with("Gauss-Newton"), "{}", u.method);
 }
 
 #[test]
