@@ -799,12 +799,20 @@ pub fn scenario(run: &RunFile, opts: &NbdlOptions) -> Result<Scenario, ControlEr
             ),
         ));
     }
-    if run.t[0] > 1e-9 {
+    if run.t[0].abs() > 1e-9 {
+        // Also a negative start (pre-trigger samples): every window of the
+        // format (fit 0-250 ms, inclination 0-150 ms) counts from the
+        // record's first sample, at rest.
         return Err(ControlError::input(
             format!("{}: time", run.source),
             format!(
-                "the record must start at 0 s (the sled at rest), found {} s",
-                run.t[0]
+                "the record must start at 0 s (the sled at rest), found {} s{}",
+                run.t[0],
+                if run.t[0] < 0.0 {
+                    ": time counts from the record's first sample; shift the column so it starts at 0"
+                } else {
+                    ""
+                }
             ),
         ));
     }

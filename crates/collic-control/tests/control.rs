@@ -701,6 +701,18 @@ fn bad_scenario_input_names_the_field() {
         e.contains("run.csv, line 4") && e.contains("trailing padding") && e.contains("lines 4-5"),
         "{e}"
     );
+    // A record that does not start at 0 s, late or with pre-trigger samples.
+    for (first, rest) in [("0.001", ["0.002", "0.003"]), ("-0.001", ["0", "0.001"])] {
+        let e = err_of(parse(&nbdl_csv(&[
+            &format!("{first},0,0,0,0,0,0,0"),
+            &format!("{},1,0,0,0,0,0,0", rest[0]),
+            &format!("{},1,1,0,0,1,0,1", rest[1]),
+        ])));
+        assert!(
+            e.contains("run.csv: time") && e.contains("must start at 0 s"),
+            "{e}"
+        );
+    }
     // Non-uniform steps.
     let e = err_of(parse(&nbdl_csv(&[
         "0,0,0,0,0,0,0,0",
