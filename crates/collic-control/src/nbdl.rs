@@ -7,7 +7,9 @@
 //! The format of `shared/data/nbdl-{8g,12g,15g}-frontal/` (their READMEs
 //! document the conventions and how they were established): a header of
 //! column names that carry their unit, then one row per sample; `#` comment
-//! lines and blank lines are skipped.
+//! lines and blank lines are skipped. A leading byte-order mark, CRLF line
+//! ends and one pair of double quotes around a field (spreadsheet exports)
+//! read as the plain file.
 //!
 //! | column (base name) | quantity | units accepted | needed |
 //! |---|---|---|---|
