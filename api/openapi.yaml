@@ -390,7 +390,8 @@ paths:
         `files` parts (repeatable, the part's filename is the file's name)
         and/or one `archive` part (`.zip`, `.tar.gz`, `.tgz` or `.tar`) of CSV,
         C3D and NBDL-format run files (NBDL runs are CSV files with the NBDL
-        columns; their jobs fit the scenario `nbdl-frontal` built from the file
+        columns in any of their units, read by the run-file parser: a
+        byte-order mark and quoted fields are allowed; their jobs fit the scenario `nbdl-frontal` built from the file
         itself, whatever scenario the template names, and drop the template's
         `window` and `channels`; a template `nbdl-frontal:options` keeps its
         options). Archives are unpacked in memory: nothing is written outside

@@ -180,6 +180,28 @@ fn split_unit(name: &str) -> Option<(&str, &str)> {
     })
 }
 
+/// Whether a CSV text's header is a run file's (this module's format):
+/// `t1_ax`, `head_roty` and head minus T1 (`head_x_rel_t1`, or `head_x` to
+/// derive it from) in any of their units, after the byte-order mark,
+/// comment and blank lines the parser skips. It looks at the header only;
+/// [`RunFile::parse`] checks the rest.
+pub fn is_run_header(text: &str) -> bool {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let Some(header) = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+    else {
+        return false;
+    };
+    let bases: Vec<&str> = header
+        .split(',')
+        .filter_map(|n| split_unit(field(n)).map(|(b, _)| b))
+        .collect();
+    let has = |b: &str| bases.contains(&b);
+    has("t1_ax") && has("head_roty") && (has("head_x_rel_t1") || has("head_x"))
+}
+
 /// A run file that does not parse: where (file, line, column) and why.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RunFileError {
@@ -1550,6 +1572,19 @@ mod tests {
     /// pass the check; a displacement channel that is not (here z carries
     /// another motion) is flagged, and missing accelerometers leave their
     /// channel out.
+    #[test]
+    fn a_run_header_is_recognised_in_any_unit_and_export_form() {
+        let plain = "time_s,t1_ax_g,t1_x_mm,t1_z_mm,t1_roty_deg,head_x_rel_t1_mm,head_z_rel_t1_mm,head_roty_deg\n0,0,0,0,0,0,0,0\n";
+        assert!(is_run_header(plain));
+        assert!(is_run_header(
+            "\u{feff}# a comment\n\n\"time_ms\",\"t1_ax_m_s2\",\"head_x_m\",\"head_roty_rad\"\n"
+        ));
+        // a calibration trace, and a header without head minus T1 or head x
+        assert!(!is_run_header("time_s,head_dx_platform_mm\n0,0\n"));
+        assert!(!is_run_header("time_s,t1_ax_g,head_z_mm,head_roty_deg\n"));
+        assert!(!is_run_header(""));
+    }
+
     #[test]
     fn the_accelerometer_check_flags_a_channel_that_disagrees() {
         let dt = 5e-4;

@@ -477,7 +477,7 @@ fn column(csv: &str, name: &str) -> (Vec<f64>, f64) {
 /// Issue 16 item 4 on SQLite: a campaign with a CSV trace, the same trace
 /// as a real C3D file (written by collic-fit's C3D writer, read by the
 /// runner's C3D reader) and, when `$COLLIC_SHARED` has one, an NBDL run
-/// file: every job succeeds; the NBDL run's job fits the `nbdl-frontal`
+/// file (with a byte-order mark and quoted column names): every job succeeds; the NBDL run's job fits the `nbdl-frontal`
 /// scenario built from the file, not the template's `dil-braking` (nor its
 /// window); `GET /campaigns` lists the campaign with its counts by status.
 #[test]
@@ -516,8 +516,15 @@ fn campaign_with_csv_c3d_and_nbdl_files_on_sqlite() {
         });
     match &nbdl {
         Some(p) => {
+            // As a spreadsheet exports it: a byte-order mark and quoted
+            // column names. The runner's run-file parser reads it (the
+            // service's own column scan would not see the NBDL columns).
+            let text = std::fs::read_to_string(p).expect("read the NBDL run");
+            let (header, rows) = text.split_once('\n').expect("header line");
+            let quoted: Vec<String> = header.split(',').map(|c| format!("\"{c}\"")).collect();
             let to = dir.path().join("nbdl_run.csv");
-            std::fs::copy(p, &to).expect("copy the NBDL run");
+            std::fs::write(&to, format!("\u{feff}{}\n{rows}", quoted.join(",")))
+                .expect("write the NBDL run");
             paths.push(to);
             files.push(json!({"file": "nbdl_run.csv", "subject": "n01"}));
         }

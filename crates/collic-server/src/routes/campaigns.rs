@@ -515,6 +515,15 @@ fn check_file(state: &AppState, name: &str, bytes: &[u8], trace: &Map<String, Va
             problem,
         };
     }
+    if state.inner.runner.is_run_file(bytes) == Some(true) {
+        // The runner's check of the job (`validate`, below) parses the
+        // whole file with the run-file parser and names line and column.
+        return FileCheck {
+            format: TraceFormat::Csv,
+            kind: "nbdl",
+            problem: None,
+        };
+    }
     match csv_columns(bytes, state.inner.limits.max_trace_samples) {
         Ok(columns) => {
             let nbdl = ["t1_ax_g", "head_x_rel_t1_mm", "head_roty_deg"]
