@@ -180,18 +180,26 @@ fn split_unit(name: &str) -> Option<(&str, &str)> {
     })
 }
 
+/// The header and data lines of a run file's text, numbered from 1 and
+/// trimmed: without a leading byte-order mark (spreadsheet exports write
+/// one; it is not part of the first column's name), `#` comment lines and
+/// blank lines.
+fn content_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.strip_prefix('\u{feff}')
+        .unwrap_or(text)
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+}
+
 /// Whether a CSV text's header is a run file's (this module's format):
 /// `t1_ax`, `head_roty` and head minus T1 (`head_x_rel_t1`, or `head_x` to
 /// derive it from) in any of their units, after the byte-order mark,
 /// comment and blank lines the parser skips. It looks at the header only;
 /// [`RunFile::parse`] checks the rest.
 pub fn is_run_header(text: &str) -> bool {
-    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let Some(header) = text
-        .lines()
-        .map(str::trim)
-        .find(|l| !l.is_empty() && !l.starts_with('#'))
-    else {
+    let Some((_, header)) = content_lines(text).next() else {
         return false;
     };
     let bases: Vec<&str> = header
@@ -272,14 +280,7 @@ impl RunFile {
             column: col.map(str::to_string),
             message,
         };
-        // A byte-order mark (spreadsheet exports write one) is not part of
-        // the first column's name.
-        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .map(|(i, l)| (i + 1, l.trim()))
-            .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+        let mut lines = content_lines(text);
         let (hline, header) = lines
             .next()
             .ok_or_else(|| err(None, None, "empty file: no header line".into()))?;
@@ -1414,7 +1415,6 @@ pub fn from_upload(
         field: trace_field.into(),
         message: format!("{source}: the run file is not UTF-8 text ({e})"),
     })?;
-    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let run = RunFile::parse(text, source).map_err(|e| UploadProblem {
         field: match &e.column {
             Some(c) => format!("{trace_field}/{c}"),
