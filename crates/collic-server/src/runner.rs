@@ -257,11 +257,10 @@ pub trait JobRunner: Send + Sync + 'static {
 
     /// Whether an uploaded CSV file is a volunteer run file that is its own
     /// scenario (an NBDL run: its jobs fit `nbdl-frontal` built from the
-    /// file), as the runner's own parser reads headers. `None`: the runner
-    /// does not say, and the service looks for the NBDL columns in their
-    /// documented units (`t1_ax_g`, `head_x_rel_t1_mm`, `head_roty_deg`).
-    fn is_run_file(&self, _bytes: &[u8]) -> Option<bool> {
-        None
+    /// file), as the runner's own parser reads headers: the service keeps
+    /// no second definition of the format. The default: none is.
+    fn is_run_file(&self, _bytes: &[u8]) -> bool {
+        false
     }
 
     /// Models, scenarios and controllers on offer.

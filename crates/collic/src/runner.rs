@@ -301,8 +301,8 @@ impl JobRunner for FitRunner {
         self.fit(job, progress, cancel, Some(checkpoints))
     }
 
-    fn is_run_file(&self, bytes: &[u8]) -> Option<bool> {
-        Some(std::str::from_utf8(bytes).is_ok_and(collic_control::nbdl::is_run_header))
+    fn is_run_file(&self, bytes: &[u8]) -> bool {
+        std::str::from_utf8(bytes).is_ok_and(collic_control::nbdl::is_run_header)
     }
 
     fn validate(

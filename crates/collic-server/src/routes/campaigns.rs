@@ -515,7 +515,7 @@ fn check_file(state: &AppState, name: &str, bytes: &[u8], trace: &Map<String, Va
             problem,
         };
     }
-    if state.inner.runner.is_run_file(bytes) == Some(true) {
+    if state.inner.runner.is_run_file(bytes) {
         // The runner's check of the job (`validate`, below) parses the
         // whole file with the run-file parser and names line and column.
         return FileCheck {
@@ -524,17 +524,12 @@ fn check_file(state: &AppState, name: &str, bytes: &[u8], trace: &Map<String, Va
             problem: None,
         };
     }
-    match csv_columns(bytes, state.inner.limits.max_trace_samples) {
-        Ok(columns) => {
-            let nbdl = ["t1_ax_g", "head_x_rel_t1_mm", "head_roty_deg"]
-                .iter()
-                .all(|c| columns.iter().any(|x| x == c));
-            FileCheck {
-                format: TraceFormat::Csv,
-                kind: if nbdl { "nbdl" } else { "csv" },
-                problem: None,
-            }
-        }
+    match csv_syntax(bytes, state.inner.limits.max_trace_samples) {
+        Ok(()) => FileCheck {
+            format: TraceFormat::Csv,
+            kind: "csv",
+            problem: None,
+        },
         Err(e) => FileCheck {
             format: TraceFormat::Csv,
             kind: "csv",
@@ -1265,10 +1260,10 @@ pub(crate) async fn resolve_warm_start(state: &AppState, config: &mut Value) -> 
     Ok(())
 }
 
-/// The column names of a CSV trace after a syntax check (UTF-8, a header,
-/// every data row as wide as the header and numeric, at most `max_rows`
-/// rows); the content is the runner's to judge. Errors name the line.
-fn csv_columns(bytes: &[u8], max_rows: usize) -> Result<Vec<String>, String> {
+/// The syntax check of a CSV trace (UTF-8, a header, every data row as
+/// wide as the header and numeric, at most `max_rows` rows); the content
+/// is the runner's to judge. Errors name the line.
+fn csv_syntax(bytes: &[u8], max_rows: usize) -> Result<(), String> {
     let text = std::str::from_utf8(bytes).map_err(|e| format!("not UTF-8 text ({e})"))?;
     let mut lines = text
         .lines()
@@ -1311,5 +1306,5 @@ fn csv_columns(bytes: &[u8], max_rows: usize) -> Result<Vec<String>, String> {
     if rows == 0 {
         return Err("no data rows".into());
     }
-    Ok(columns)
+    Ok(())
 }
