@@ -11,15 +11,15 @@ use std::collections::{BTreeSet, HashSet};
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use collic_server::{Server, ServerConfig};
+use collic_server::ServerConfig;
 use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::Backend;
 use serde_json::{json, Value};
 use support::http::{multipart, req};
 use support::schema::{check_response, openapi_doc};
+use support::serve::{self, Running};
 
 const ZERO_ID: &str = "00000000-0000-0000-0000-000000000000";
 
@@ -100,33 +100,17 @@ on_both_backends!(
 );
 
 /// An in-process server on its own runtime thread.
+/// (Fields drop in order: the server stops before its database goes.)
 struct TestServer {
     addr: SocketAddr,
+    server: Running,
     db: Option<TestDb>,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Drop for TestServer {
-    fn drop(&mut self) {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
 }
 
 impl TestServer {
     /// Stops the server gracefully and hands back its database.
     fn shutdown(mut self) -> TestDb {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        if let Some(t) = self.thread.take() {
-            t.join().expect("server thread");
-        }
+        self.server.stop().expect("server thread");
         self.db.take().expect("database")
     }
 }
@@ -138,37 +122,11 @@ fn start(backend: Backend, configure: impl FnOnce(&mut ServerConfig)) -> Option<
     config.bind = "127.0.0.1:0".parse().expect("addr");
     config.lease = Duration::from_secs(2);
     configure(&mut config);
-    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let thread = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .expect("runtime");
-        rt.block_on(async move {
-            let server = Server::bind(&config, Arc::new(support::runner::TestRunner))
-                .await
-                .expect("bind");
-            addr_tx
-                .send(server.local_addr().expect("addr"))
-                .expect("send addr");
-            server
-                .run_until(async move {
-                    let _ = stop_rx.await;
-                })
-                .await
-                .expect("serve");
-        });
-    });
-    let addr = addr_rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("server start");
+    let server = serve::spawn(config);
     Some(TestServer {
-        addr,
+        addr: server.addr,
+        server,
         db: Some(db),
-        stop: Some(stop_tx),
-        thread: Some(thread),
     })
 }
 

@@ -10,31 +10,25 @@ mod support;
 
 use std::io::{Cursor, Write};
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use collic_server::{Server, ServerConfig};
+use collic_server::ServerConfig;
 use collic_store::scratch::{self, ScratchDatabase};
 use collic_store::Backend;
 use serde_json::{json, Value};
 use support::http::{multipart, req, Response};
+use support::serve::{self, Running};
 
 struct TestServer {
     addr: SocketAddr,
+    server: Running,
     _dir: Option<tempfile::TempDir>,
     scratch: Option<ScratchDatabase>,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Drop for TestServer {
     fn drop(&mut self) {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        let _ = self.server.stop();
         if let Some(db) = &self.scratch {
             if let Err(e) = db.drop_blocking() {
                 eprintln!("could not drop test database {}: {e}", db.name);
@@ -68,38 +62,12 @@ fn start(backend: Backend) -> Option<TestServer> {
     config.bind = "127.0.0.1:0".parse().expect("addr");
     config.lease = Duration::from_secs(2);
     config.workers = 2;
-    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let thread = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .expect("runtime");
-        rt.block_on(async move {
-            let server = Server::bind(&config, Arc::new(support::runner::TestRunner))
-                .await
-                .expect("bind");
-            addr_tx
-                .send(server.local_addr().expect("addr"))
-                .expect("send addr");
-            server
-                .run_until(async move {
-                    let _ = stop_rx.await;
-                })
-                .await
-                .expect("serve");
-        });
-    });
-    let addr = addr_rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("server start");
+    let server = serve::spawn(config);
     Some(TestServer {
-        addr,
+        addr: server.addr,
+        server,
         _dir: dir,
         scratch,
-        stop: Some(stop_tx),
-        thread: Some(thread),
     })
 }
 

@@ -6,33 +6,22 @@
 mod support;
 
 use std::net::SocketAddr;
-use std::sync::Arc;
-use std::time::Duration;
 
 use collic_cluster::adjusted_rand_index;
-use collic_server::{Server, ServerConfig};
+use collic_server::ServerConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 use support::http::{req, Response};
 use support::schema::{check_response, openapi_doc};
+use support::serve::{self, Running};
 
+/// A server on a fresh SQLite file (fields drop in order: the server stops
+/// before its folder goes).
 struct TestServer {
     addr: SocketAddr,
+    _server: Running,
     _dir: tempfile::TempDir,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Drop for TestServer {
-    fn drop(&mut self) {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
 }
 
 fn start(configure: impl FnOnce(&mut ServerConfig)) -> TestServer {
@@ -40,37 +29,11 @@ fn start(configure: impl FnOnce(&mut ServerConfig)) -> TestServer {
     let mut config = ServerConfig::with_db(dir.path().join("collic.db"));
     config.bind = "127.0.0.1:0".parse().expect("addr");
     configure(&mut config);
-    let (addr_tx, addr_rx) = std::sync::mpsc::channel();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let thread = std::thread::spawn(move || {
-        let rt = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .expect("runtime");
-        rt.block_on(async move {
-            let server = Server::bind(&config, Arc::new(support::runner::TestRunner))
-                .await
-                .expect("bind");
-            addr_tx
-                .send(server.local_addr().expect("addr"))
-                .expect("send addr");
-            server
-                .run_until(async move {
-                    let _ = stop_rx.await;
-                })
-                .await
-                .expect("serve");
-        });
-    });
-    let addr = addr_rx
-        .recv_timeout(Duration::from_secs(30))
-        .expect("server start");
+    let server = serve::spawn(config);
     TestServer {
-        addr,
+        addr: server.addr,
+        _server: server,
         _dir: dir,
-        stop: Some(stop_tx),
-        thread: Some(thread),
     }
 }
 

@@ -4,3 +4,4 @@
 pub mod http;
 pub mod runner;
 pub mod schema;
+pub mod serve;
