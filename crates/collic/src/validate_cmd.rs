@@ -17,8 +17,12 @@
 //! folder has none (printed as such, `null` in the report, and counted
 //! apart in the closing line). Printed per run and
 //! controller: ISO total and per channel, CORA, the parameters (a `*` marks
-//! a value at a bound), simulations, wall time and the baseline; then per
-//! folder and controller the means (per channel too), and the closing line
+//! a value at a bound, followed by why it is there: one simulation with the
+//! parameter 1 % of its bound width inside reads `held` when it costs more
+//! than a thousandth of ISO, `flat` within that, `lower-inside` when it is
+//! better; see [`bound_reading`]), simulations, wall time and the baseline;
+//! then per folder and controller the means (per channel too, and the
+//! at-bound readings), and the closing line
 //! `N runs: ISO mean X, mean-of-others Y, beats baseline on K of N, P of Q
 //! parameters at a bound` (one fit per run: with several controllers, each
 //! run's best by ISO).
@@ -868,11 +872,21 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
         }
         for f in &names {
             let rs: Vec<&RunReport> = mine.iter().copied().filter(|r| &r.folder == f).collect();
-            println!("{f} {c}: {}; {}", summary_line(&rs), channel_means(&rs));
+            println!(
+                "{f} {c}: {}; {}; {}",
+                summary_line(&rs),
+                bound_readings(&rs),
+                channel_means(&rs)
+            );
             summary.push(json!({"folder": f, "controller": c, "summary": summary_json(&rs)}));
         }
         if controllers.len() > 1 {
-            println!("all {c}: {}; {}", summary_line(&mine), channel_means(&mine));
+            println!(
+                "all {c}: {}; {}; {}",
+                summary_line(&mine),
+                bound_readings(&mine),
+                channel_means(&mine)
+            );
         }
         summary.push(json!({"folder": "all", "controller": c, "summary": summary_json(&mine)}));
     }
@@ -985,7 +999,14 @@ fn report_row(
         parameters: fit
             .fitted
             .iter()
-            .map(|p| json!({"name": p.name, "value": p.value, "lo": p.lo, "hi": p.hi, "at_bound": p.at_bound}))
+            .enumerate()
+            .map(|(i, p)| {
+                let mut v = json!({"name": p.name, "value": p.value, "lo": p.lo, "hi": p.hi, "at_bound": p.at_bound});
+                if p.at_bound {
+                    v["bound_probe"] = json!(probe_bound(problem, &x, i, (p.lo, p.hi), fit.cost));
+                }
+                v
+            })
             .collect(),
         at_bound: fit.fitted.iter().filter(|p| p.at_bound).count(),
         stretch_mm: stretch(&curves, v0, run.tilt),
@@ -995,6 +1016,85 @@ fn report_row(
         seed_fits,
         curves,
     })
+}
+
+/// How far inside its bound a parameter at a bound is moved to probe the
+/// cost, as a fraction of the bound width.
+const BOUND_PROBE: f64 = 0.01;
+/// A probe whose cost (`1 - ISO`) changes by no more than this reads
+/// `flat`: a thousandth of ISO.
+const FLAT_COST: f64 = 1e-3;
+
+/// Why a parameter sits at its bound, read off one simulation with it
+/// [`BOUND_PROBE`] of its bound width inside.
+#[derive(Debug, Clone, Serialize)]
+struct BoundProbe {
+    /// The probed value.
+    inside: f64,
+    /// Cost there minus the fit's cost (`1 - ISO`: +0.004 is 0.004 of ISO
+    /// lost).
+    cost_change: f64,
+    /// [`bound_reading`] of `cost_change`.
+    reading: &'static str,
+}
+
+/// `held` when moving inside costs more than [`FLAT_COST`] (the data pull
+/// the parameter beyond its bound), `flat` within it (the bound does not
+/// shape the fit: the parameter is not identified there), `lower-inside`
+/// when the probe is better by more than that (the search stopped on the
+/// bound short of the optimum).
+fn bound_reading(cost_change: f64) -> &'static str {
+    if cost_change > FLAT_COST {
+        "held"
+    } else if cost_change < -FLAT_COST {
+        "lower-inside"
+    } else {
+        "flat"
+    }
+}
+
+/// Probe parameter `i` of `x` (at a bound of `(lo, hi)`; fit cost
+/// `cost`); `None` when the probe simulation fails.
+fn probe_bound(
+    problem: &Problem,
+    x: &[f64],
+    i: usize,
+    (lo, hi): (f64, f64),
+    cost: f64,
+) -> Option<BoundProbe> {
+    let v = *x.get(i)?;
+    let step = BOUND_PROBE * (hi - lo);
+    let inside = if v - lo <= hi - v { v + step } else { v - step };
+    let mut y = x.to_vec();
+    y[i] = inside;
+    let cost_change = problem.cost(&y).ok()? - cost;
+    cost_change.is_finite().then(|| BoundProbe {
+        inside,
+        cost_change,
+        reading: bound_reading(cost_change),
+    })
+}
+
+/// Counts of the at-bound readings of `rs`: `{"held": 3, "flat": 2}`.
+fn reading_counts(rs: &[&RunReport]) -> std::collections::BTreeMap<String, usize> {
+    let mut n = std::collections::BTreeMap::new();
+    for p in rs.iter().flat_map(|r| &r.parameters) {
+        if p["at_bound"].as_bool() == Some(true) {
+            let r = p["bound_probe"]["reading"].as_str().unwrap_or("unprobed");
+            *n.entry(r.to_string()).or_insert(0) += 1;
+        }
+    }
+    n
+}
+
+/// `at a bound: 3 held, 2 flat` (or `at a bound: none`).
+fn bound_readings(rs: &[&RunReport]) -> String {
+    let n = reading_counts(rs);
+    if n.is_empty() {
+        return "at a bound: none".into();
+    }
+    let parts: Vec<String> = n.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    format!("at a bound: {}", parts.join(", "))
 }
 
 fn short(channel: &str) -> &str {
@@ -1025,15 +1125,18 @@ fn row_line(r: &RunReport) -> String {
         .parameters
         .iter()
         .map(|p| {
+            let mark = match p["bound_probe"]["reading"].as_str() {
+                Some(r) => format!(
+                    "* ({r} {:+.4})",
+                    p["bound_probe"]["cost_change"].as_f64().unwrap_or(f64::NAN)
+                ),
+                None if p["at_bound"].as_bool() == Some(true) => "*".to_string(),
+                None => String::new(),
+            };
             format!(
-                "{} {:.4}{}",
+                "{} {:.4}{mark}",
                 p["name"].as_str().unwrap_or("?"),
                 p["value"].as_f64().unwrap_or(f64::NAN),
-                if p["at_bound"].as_bool() == Some(true) {
-                    "*"
-                } else {
-                    ""
-                }
             )
         })
         .collect();
@@ -1097,6 +1200,7 @@ fn summary_json(rs: &[&RunReport]) -> serde_json::Value {
         "beats_baseline": rs.iter().filter(|r| r.beats_baseline == Some(true)).count(),
         "parameters": rs.iter().map(|r| r.parameters.len()).sum::<usize>(),
         "at_bound": rs.iter().map(|r| r.at_bound).sum::<usize>(),
+        "at_bound_readings": reading_counts(rs),
         "channels": per,
         "simulations_mean": mean(rs.iter().map(|r| r.simulations as f64)),
         "wall_s_mean": mean(rs.iter().map(|r| r.wall_s)),
@@ -1635,4 +1739,19 @@ fn run_passive(a: PassiveArgs) -> Result<ExitCode> {
             .join(", ")
     );
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bound_reads_held_flat_or_lower_inside_by_the_probe_cost() {
+        assert_eq!(bound_reading(0.004), "held");
+        assert_eq!(bound_reading(FLAT_COST * 1.01), "held");
+        assert_eq!(bound_reading(0.0), "flat");
+        assert_eq!(bound_reading(FLAT_COST), "flat");
+        assert_eq!(bound_reading(-FLAT_COST), "flat");
+        assert_eq!(bound_reading(-0.002), "lower-inside");
+    }
 }

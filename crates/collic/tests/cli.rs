@@ -314,6 +314,11 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             "{line}"
         );
     }
+    let set = line_starting(&out, "my-set pd: 2 runs: ");
+    assert!(
+        set.contains(" parameters at a bound; at a bound: "),
+        "{set}"
+    );
     let last = closing_line(&out);
     assert!(
         last.starts_with("2 runs: ISO mean ")
@@ -335,6 +340,7 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
             "{row}"
         );
         assert_eq!(row["beats_baseline"].as_bool().unwrap(), iso > base);
+        assert_bound_probes(row);
         let checks = row["accelerometer_check"].as_array().unwrap();
         assert_eq!(checks.len(), 3, "{row}");
         for c in checks {
@@ -355,6 +361,87 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
     }
     assert!(plots.join("my-set_7001.svg").is_file());
     assert!(plots.join("my-set_subject_b.svg").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every parameter of report `row` at a bound carries its probe (one
+/// simulation 1 % of the bound width inside, read `held` / `flat` /
+/// `lower-inside` by its cost change against a thousandth of ISO); one off
+/// its bounds carries none. Returns how many are at a bound.
+fn assert_bound_probes(row: &serde_json::Value) -> usize {
+    let mut n = 0;
+    for p in row["parameters"].as_array().unwrap() {
+        let probe = &p["bound_probe"];
+        if p["at_bound"] != true {
+            assert!(probe.is_null(), "{p}");
+            continue;
+        }
+        n += 1;
+        let (lo, hi) = (p["lo"].as_f64().unwrap(), p["hi"].as_f64().unwrap());
+        let (v, inside) = (
+            p["value"].as_f64().unwrap(),
+            probe["inside"].as_f64().unwrap(),
+        );
+        let change = probe["cost_change"].as_f64().unwrap();
+        let expect = if change > 1e-3 {
+            "held"
+        } else if change < -1e-3 {
+            "lower-inside"
+        } else {
+            "flat"
+        };
+        assert!(
+            lo < inside
+                && inside < hi
+                && ((inside - v).abs() / (hi - lo) - 0.01).abs() < 1e-9
+                && probe["reading"] == expect,
+            "{p}"
+        );
+    }
+    n
+}
+
+/// A parameter at a bound is printed with why it is there (the probe's
+/// reading and cost change), the folder line counts the readings, and the
+/// report's summary has the same counts. Run 1637 (15 g) with a tiny
+/// search budget ends with `k_p` and `tau` on their bounds.
+#[test]
+fn validate_nbdl_says_why_a_parameter_sits_at_a_bound() {
+    let Some(sh) = shared() else { return };
+    let folder = sh.join("data/nbdl-15g-frontal");
+    if !folder.join("nbdl_15g_frontal_run1637.csv").is_file() {
+        println!("SKIP: NBDL 15 g run 1637 not found");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("collic-validate-bounds-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = dir.join("report.json");
+    let (code, out, err) = validate_pd_tiny(&folder, &report, &["--runs", "1637"]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let row = &r["runs"][0];
+    let n = assert_bound_probes(row);
+    assert!(n >= 1, "no parameter at a bound: {row}");
+    let line = line_starting(&out, "nbdl-15g-frontal 1637 pd");
+    let marked = ["(held ", "(flat ", "(lower-inside "]
+        .iter()
+        .map(|m| line.matches(&format!("* {m}")).count())
+        .sum::<usize>();
+    assert_eq!(marked, n, "{line}");
+    let counts = &r["summary"][0]["summary"]["at_bound_readings"];
+    let total: u64 = counts
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(total as usize, n, "{counts}");
+    let set = line_starting(&out, "nbdl-15g-frontal pd: 1 runs: ");
+    assert!(
+        set.contains(" parameters at a bound; at a bound: "),
+        "{set}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
