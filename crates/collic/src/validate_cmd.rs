@@ -1075,7 +1075,8 @@ fn probe_bound(
     })
 }
 
-/// Counts of the at-bound readings of `rs`: `{"held": 3, "flat": 2}`.
+/// Counts of the at-bound readings of `rs`: `{"held": 3, "flat": 2}`
+/// (`unprobed` where the probe simulation failed).
 fn reading_counts(rs: &[&RunReport]) -> std::collections::BTreeMap<String, usize> {
     let mut n = std::collections::BTreeMap::new();
     for p in rs.iter().flat_map(|r| &r.parameters) {
