@@ -47,6 +47,54 @@ pub const RATIO_POOR: f64 = 5.0;
 /// reached its truth meets (its cost jumps as switching instants move
 /// from one integrator stage to the next).
 pub const RESOLUTION: f64 = 2e-3;
+/// How far inside its bound a value at a bound is probed, as a fraction
+/// of the bound width: 1 %.
+pub const BOUND_PROBE_FRACTION: f64 = 0.01;
+/// A probe [`BOUND_PROBE_FRACTION`] inside whose cost differs from the
+/// fit's by more than this fraction of the fit's cost reads `held` (rise)
+/// or `lower-inside` (fall), within it `flat`: 1 %.
+pub const BOUND_FLAT_FRACTION: f64 = 0.01;
+
+/// Why a value sits at its bound, from the cost one
+/// [`BOUND_PROBE_FRACTION`] of the bound width inside.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BoundReading {
+    /// The cost rises inside: the data pull the value beyond the bound
+    /// (or it compensates for something the model lacks).
+    Held,
+    /// The cost hardly changes: the bound does not shape the fit, and the
+    /// value is not identified there.
+    Flat,
+    /// The cost falls inside: the search stopped on the bound short of
+    /// its optimum.
+    LowerInside,
+}
+
+impl BoundReading {
+    /// Read a probe's `cost_change` against the fit's `cost` (see
+    /// [`BOUND_FLAT_FRACTION`]).
+    pub fn of(cost_change: f64, cost: f64) -> BoundReading {
+        let tol = BOUND_FLAT_FRACTION * cost.abs();
+        if cost_change > tol {
+            BoundReading::Held
+        } else if cost_change < -tol {
+            BoundReading::LowerInside
+        } else {
+            BoundReading::Flat
+        }
+    }
+
+    /// `held`, `flat` or `lower-inside`.
+    pub fn name(self) -> &'static str {
+        match self {
+            BoundReading::Held => "held",
+            BoundReading::Flat => "flat",
+            BoundReading::LowerInside => "lower-inside",
+        }
+    }
+}
+
 /// Correlation of two parameters beyond which they count as not
 /// separately identifiable.
 pub const MAX_CORRELATION: f64 = 0.99;
@@ -213,6 +261,10 @@ pub struct Evidence<'a> {
     /// Whether an uncertainty analysis ran (so a missing correlation
     /// means a Hessian that is not positive definite).
     pub uncertainty_ran: bool,
+    /// Per parameter (as `params`), the cost change predicted for moving a
+    /// value at a bound [`BOUND_PROBE_FRACTION`] of its bound width inside
+    /// (`None` off the bounds or without the analysis; may be empty).
+    pub bound_changes: &'a [Option<f64>],
     /// Residual rms per target in objective order (case, channel, unit, rms).
     pub rms: &'a [(String, String, String, f64)],
     /// The last search's stop (did it converge?).
@@ -303,17 +355,33 @@ pub fn assess(objective: &Objective, e: &Evidence<'_>) -> Quality {
         );
     }
     // Bounds.
-    for (name, value, lo, hi, at) in e.params {
+    for (k, (name, value, lo, hi, at)) in e.params.iter().enumerate() {
         if *at {
             let which = if (value - lo).abs() <= (hi - value).abs() {
                 format!("lower bound {lo}")
             } else {
                 format!("upper bound {hi}")
             };
+            let change = e.bound_changes.get(k).copied().flatten();
+            let why = match change.map(|c| (c, BoundReading::of(c, e.cost))) {
+                None => "the optimum may lie outside the bounds, or the parameter compensates for something the model lacks".to_string(),
+                Some((c, r)) => {
+                    let probe = format!(
+                        "1 % of the bound width inside, the cost would go from {:.3e} to {:.3e}",
+                        e.cost,
+                        e.cost + c
+                    );
+                    match r {
+                        BoundReading::Held => format!("held there ({probe}): the data pull it to the bound or beyond, or it compensates for something the model lacks"),
+                        BoundReading::Flat => format!("flat there ({probe}): the bound does not shape the fit, and the value is not identified near it"),
+                        BoundReading::LowerInside => format!("lower inside ({probe}): the search stopped on the bound short of its optimum"),
+                    }
+                }
+            };
             add(
                 "at_bound",
                 Verdict::Suspect,
-                format!("{name} is on its {which}: the optimum may lie outside the bounds, or the parameter compensates for something the model lacks"),
+                format!("{name} is on its {which}: {why}"),
             );
         }
     }
@@ -488,6 +556,63 @@ mod tests {
     }
 
     #[test]
+    fn a_value_at_a_bound_says_whether_the_bound_holds_it() {
+        use crate::optim::Stop;
+        let o = objective();
+        let params = [
+            ("k_p".to_string(), 0.4, 0.0, 5.0, false),
+            ("k_d".to_string(), 2.0, 0.0, 2.0, true),
+        ];
+        let finding = |change: Option<f64>| {
+            let r = [("t".into(), "head_dx_platform_m".into(), "mm".into(), 0.3)];
+            let q = assess(
+                &o,
+                &Evidence {
+                    params: &params,
+                    std_errors: None,
+                    correlation: None,
+                    uncertainty_ran: false,
+                    bound_changes: &[None, change],
+                    rms: &r,
+                    final_stop: Stop::FunctionTolerance,
+                    cancelled: false,
+                    polish_tolerance: 1e-7,
+                    alternatives: &[],
+                    cost: 0.09,
+                },
+            );
+            assert_eq!(q.verdict, Verdict::Suspect, "{q:?}");
+            let f: Vec<&Finding> = q.reasons.iter().filter(|f| f.code == "at_bound").collect();
+            assert_eq!(f.len(), 1, "{q:?}");
+            f[0].message.clone()
+        };
+        let held = finding(Some(0.009));
+        assert!(
+            held.starts_with("k_d is on its upper bound 2: held there")
+                && held.contains("the cost would go from 9.000e-2 to 9.900e-2"),
+            "{held}"
+        );
+        let flat = finding(Some(0.0005));
+        assert!(
+            flat.contains("flat there") && flat.contains("to 9.050e-2"),
+            "{flat}"
+        );
+        let lower = finding(Some(-0.0045));
+        assert!(
+            lower.contains("lower inside") && lower.contains("to 8.550e-2"),
+            "{lower}"
+        );
+        let unknown = finding(None);
+        assert!(
+            unknown.contains("the optimum may lie outside the bounds"),
+            "{unknown}"
+        );
+        assert_eq!(BoundReading::of(0.00089, 0.09), BoundReading::Flat);
+        assert_eq!(BoundReading::of(0.00091, 0.09), BoundReading::Held);
+        assert_eq!(BoundReading::of(-0.00091, 0.09), BoundReading::LowerInside);
+    }
+
+    #[test]
     fn an_iteration_limit_matters_only_above_the_noise() {
         use crate::optim::Stop;
         let o = objective();
@@ -501,6 +626,7 @@ mod tests {
                     std_errors: None,
                     correlation: None,
                     uncertainty_ran: false,
+                    bound_changes: &[],
                     rms: &r,
                     final_stop: stop,
                     cancelled: false,
@@ -544,6 +670,7 @@ mod tests {
                     std_errors: None,
                     correlation: None,
                     uncertainty_ran: false,
+                    bound_changes: &[],
                     rms: &r,
                     final_stop: Stop::MaxGenerations,
                     cancelled: false,

@@ -19,8 +19,8 @@
 //! controller: ISO total and per channel, CORA, the parameters (a `*` marks
 //! a value at a bound, followed by why it is there: one simulation with the
 //! parameter 1 % of its bound width inside reads `held` when it costs more
-//! than a thousandth of ISO, `flat` within that, `lower-inside` when it is
-//! better; see [`bound_reading`]), simulations, wall time and the baseline;
+//! than 1 % of the fit's cost, `flat` within that, `lower-inside` when it
+//! is better; see [`BoundReading`]), simulations, wall time and the baseline;
 //! then per folder and controller the means (per channel too, and the
 //! at-bound readings), and the closing line
 //! `N runs: ISO mean X, mean-of-others Y, beats baseline on K of N, P of Q
@@ -54,6 +54,7 @@ use collic_control::{ControllerKind, Scenario};
 use collic_fit::calibrate::{calibrate, Fidelity, Fit, Problem};
 use collic_fit::objective::{Target, TargetScore};
 use collic_fit::optim::{nelder_mead, pso, BatchCost, Bounds, PsoOptions, SwarmSize};
+use collic_fit::quality::{BoundReading, BOUND_PROBE_FRACTION};
 use collic_model::variants::{nbdl_with, NbdlPassive};
 use collic_model::Model;
 use collic_sim::statics::{settle, SettleOptions};
@@ -1018,39 +1019,18 @@ fn report_row(
     })
 }
 
-/// How far inside its bound a parameter at a bound is moved to probe the
-/// cost, as a fraction of the bound width.
-const BOUND_PROBE: f64 = 0.01;
-/// A probe whose cost (`1 - ISO`) changes by no more than this reads
-/// `flat`: a thousandth of ISO.
-const FLAT_COST: f64 = 1e-3;
-
 /// Why a parameter sits at its bound, read off one simulation with it
-/// [`BOUND_PROBE`] of its bound width inside.
+/// [`BOUND_PROBE_FRACTION`] of its bound width inside ([`BoundReading`]).
 #[derive(Debug, Clone, Serialize)]
 struct BoundProbe {
     /// The probed value.
     inside: f64,
-    /// Cost there minus the fit's cost (`1 - ISO`: +0.004 is 0.004 of ISO
-    /// lost).
+    /// The fit's cost (`1 - ISO`).
+    cost: f64,
+    /// Cost there minus the fit's cost (+0.004 is 0.004 of ISO lost).
     cost_change: f64,
-    /// [`bound_reading`] of `cost_change`.
-    reading: &'static str,
-}
-
-/// `held` when moving inside costs more than [`FLAT_COST`] (the data pull
-/// the parameter beyond its bound), `flat` within it (the bound does not
-/// shape the fit: the parameter is not identified there), `lower-inside`
-/// when the probe is better by more than that (the search stopped on the
-/// bound short of the optimum).
-fn bound_reading(cost_change: f64) -> &'static str {
-    if cost_change > FLAT_COST {
-        "held"
-    } else if cost_change < -FLAT_COST {
-        "lower-inside"
-    } else {
-        "flat"
-    }
+    /// `held`, `flat` or `lower-inside`: [`BoundReading::of`] the change.
+    reading: BoundReading,
 }
 
 /// Probe parameter `i` of `x` (at a bound of `(lo, hi)`; fit cost
@@ -1063,15 +1043,16 @@ fn probe_bound(
     cost: f64,
 ) -> Option<BoundProbe> {
     let v = *x.get(i)?;
-    let step = BOUND_PROBE * (hi - lo);
+    let step = BOUND_PROBE_FRACTION * (hi - lo);
     let inside = if v - lo <= hi - v { v + step } else { v - step };
     let mut y = x.to_vec();
     y[i] = inside;
     let cost_change = problem.cost(&y).ok()? - cost;
     cost_change.is_finite().then(|| BoundProbe {
         inside,
+        cost,
         cost_change,
-        reading: bound_reading(cost_change),
+        reading: BoundReading::of(cost_change, cost),
     })
 }
 
@@ -1740,19 +1721,4 @@ fn run_passive(a: PassiveArgs) -> Result<ExitCode> {
             .join(", ")
     );
     Ok(ExitCode::SUCCESS)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_bound_reads_held_flat_or_lower_inside_by_the_probe_cost() {
-        assert_eq!(bound_reading(0.004), "held");
-        assert_eq!(bound_reading(FLAT_COST * 1.01), "held");
-        assert_eq!(bound_reading(0.0), "flat");
-        assert_eq!(bound_reading(FLAT_COST), "flat");
-        assert_eq!(bound_reading(-FLAT_COST), "flat");
-        assert_eq!(bound_reading(-0.002), "lower-inside");
-    }
 }

@@ -366,7 +366,7 @@ fn validate_nbdl_fits_any_folder_in_the_format() {
 
 /// Every parameter of report `row` at a bound carries its probe (one
 /// simulation 1 % of the bound width inside, read `held` / `flat` /
-/// `lower-inside` by its cost change against a thousandth of ISO); one off
+/// `lower-inside` by its cost change against 1 % of the fit's cost); one off
 /// its bounds carries none. Returns how many are at a bound.
 fn assert_bound_probes(row: &serde_json::Value) -> usize {
     let mut n = 0;
@@ -382,10 +382,13 @@ fn assert_bound_probes(row: &serde_json::Value) -> usize {
             p["value"].as_f64().unwrap(),
             probe["inside"].as_f64().unwrap(),
         );
-        let change = probe["cost_change"].as_f64().unwrap();
-        let expect = if change > 1e-3 {
+        let (change, cost) = (
+            probe["cost_change"].as_f64().unwrap(),
+            probe["cost"].as_f64().unwrap(),
+        );
+        let expect = if change > 0.01 * cost {
             "held"
-        } else if change < -1e-3 {
+        } else if change < -0.01 * cost {
             "lower-inside"
         } else {
             "flat"

@@ -36,7 +36,7 @@ use crate::optim::{
     refine, spd_inverse, BatchCost, Bounds, Generation, LmCheckpoint, LmOptions, LmResult, Mapped,
     Progress, ProgressFn, RefineOptions, RefineResult, SearchMap, Stop,
 };
-use crate::quality::{assess, Evidence};
+use crate::quality::{assess, Evidence, BOUND_PROBE_FRACTION};
 use rayon::prelude::*;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -498,6 +498,24 @@ pub fn calibrate_checkpointed(
         .enumerate()
         .map(|(i, f)| {
             let w = f.hi - f.lo;
+            let at_bound =
+                (x[i] - f.lo) <= AT_BOUND_FRACTION * w || (f.hi - x[i]) <= AT_BOUND_FRACTION * w;
+            // g(x) ~ g(c) + H (x - c) from the stencil centred at c
+            let gradient = hess
+                .as_ref()
+                .map(|(h, g, c, _)| {
+                    g[i] + (0..x.len()).map(|j| h[i][j] * (x[j] - c[j])).sum::<f64>()
+                })
+                .unwrap_or(f64::NAN);
+            let bound_cost_change = hess.as_ref().filter(|_| at_bound).map(|(h, ..)| {
+                let inward = if x[i] - f.lo <= f.hi - x[i] {
+                    1.0
+                } else {
+                    -1.0
+                };
+                let step = inward * BOUND_PROBE_FRACTION * w;
+                gradient * step + 0.5 * h[i][i] * step * step
+            });
             let (std_error, cip) = match &uncertainty {
                 Some(u) => (
                     u.covariance.as_ref().map(|c| c[i][i].sqrt()),
@@ -511,17 +529,11 @@ pub fn calibrate_checkpointed(
                 value: x[i],
                 lo: f.lo,
                 hi: f.hi,
-                at_bound: (x[i] - f.lo) <= AT_BOUND_FRACTION * w
-                    || (f.hi - x[i]) <= AT_BOUND_FRACTION * w,
+                at_bound,
                 std_error,
-                // g(x) ~ g(c) + H (x - c) from the stencil centred at c
-                gradient: hess
-                    .as_ref()
-                    .map(|(h, g, c, _)| {
-                        g[i] + (0..x.len()).map(|j| h[i][j] * (x[j] - c[j])).sum::<f64>()
-                    })
-                    .unwrap_or(f64::NAN),
+                gradient,
                 cost_increase_1pct: cip,
+                bound_cost_change,
             }
         })
         .collect::<Vec<_>>();
@@ -535,6 +547,7 @@ pub fn calibrate_checkpointed(
         .iter()
         .map(|f| (f.name.clone(), f.value, f.lo, f.hi, f.at_bound))
         .collect();
+    let bound_changes: Vec<Option<f64>> = fitted.iter().map(|f| f.bound_cost_change).collect();
     let std_errors: Vec<Option<f64>> = fitted.iter().map(|f| f.std_error).collect();
     let rms: Vec<(String, String, String, f64)> = ratings
         .iter()
@@ -555,6 +568,7 @@ pub fn calibrate_checkpointed(
             std_errors: uncertainty.as_ref().map(|_| std_errors.as_slice()),
             correlation: uncertainty.as_ref().and_then(|u| u.correlation.as_deref()),
             uncertainty_ran: uncertainty.is_some(),
+            bound_changes: &bound_changes,
             rms: &rms,
             final_stop: r.stop,
             cancelled,

@@ -30,6 +30,12 @@ pub struct FittedParam {
     pub gradient: f64,
     /// Cost increase for a 1 % change of the value (`0.5 H_ii (0.01 x_i)^2`, cost units).
     pub cost_increase_1pct: f64,
+    /// For a value at a bound: the cost change predicted for moving it
+    /// 1 % of its bound width inside (`g d + 0.5 H_ii d^2`, cost units),
+    /// which says why it is there (see [`crate::quality`]); absent off the
+    /// bounds and without an uncertainty analysis.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bound_cost_change: Option<f64>,
 }
 
 /// The uncertainty analysis at the optimum.

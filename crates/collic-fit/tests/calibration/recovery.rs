@@ -72,6 +72,50 @@ fn pd_noise_free_recovers_table1_within_1_percent() {
     }
 }
 
+/// A subject whose truth is on a bound (PD with no delay): the fit ends
+/// on it, its `bound_cost_change` (the Gauss-Newton prediction for 1 % of
+/// the bound width inside) agrees with a simulation there, and the
+/// verdict's `at_bound` finding reads `held`.
+#[test]
+fn a_truth_on_a_bound_is_reported_held_there() {
+    let truth = [("k_p", 0.448), ("k_d", 0.05), ("tau", 0.0)];
+    let trace = synth("pd", &truth, 0.0, "pd-no-delay.csv");
+    let (problem, opts) = build_problem(&args("pd", &trace)).expect("problem");
+    let fit = calibrate(&problem, &opts, None, None).expect("fit");
+    report(&fit, &truth);
+    let tau = fit
+        .fitted
+        .iter()
+        .position(|p| p.name == "tau")
+        .expect("tau");
+    let p = &fit.fitted[tau];
+    assert!(p.at_bound, "{p:?}");
+    for (k, q) in fit.fitted.iter().enumerate() {
+        assert_eq!(q.bound_cost_change.is_some(), k == tau, "{q:?}");
+    }
+    let predicted = p.bound_cost_change.expect("prediction");
+    let mut x: Vec<f64> = fit.fitted.iter().map(|q| q.value).collect();
+    x[tau] += 0.01 * (p.hi - p.lo);
+    let simulated = problem.cost(&x).expect("probe") - fit.cost;
+    println!(
+        "1 % inside: predicted {predicted:.4e}, simulated {simulated:.4e}, cost {:.3e}",
+        fit.cost
+    );
+    assert!(
+        simulated > 0.01 * fit.cost && (predicted / simulated - 1.0).abs() < 0.3,
+        "predicted {predicted} vs simulated {simulated} (cost {})",
+        fit.cost
+    );
+    let q = fit.quality.as_ref().expect("quality");
+    assert!(
+        q.reasons.iter().any(|r| r.code == "at_bound"
+            && r.message
+                .starts_with("tau is on its lower bound 0: held there")),
+        "{}",
+        q.summary()
+    );
+}
+
 #[test]
 fn pd_with_half_mm_noise_reaches_the_noise_floor() {
     let (problem, opts) = build_problem(&args("pd", pd_noisy())).expect("problem");
