@@ -555,6 +555,29 @@ mod tests {
         Objective::new(Metric::Mse, vec![case]).unwrap()
     }
 
+    /// What a converged fit with no uncertainty analysis and no
+    /// alternatives gives [`assess`].
+    fn evidence<'a>(
+        params: &'a [(String, f64, f64, f64, bool)],
+        rms: &'a [(String, String, String, f64)],
+        final_stop: crate::optim::Stop,
+        cost: f64,
+    ) -> Evidence<'a> {
+        Evidence {
+            params,
+            std_errors: None,
+            correlation: None,
+            uncertainty_ran: false,
+            bound_changes: &[],
+            rms,
+            final_stop,
+            cancelled: false,
+            polish_tolerance: 1e-7,
+            alternatives: &[],
+            cost,
+        }
+    }
+
     #[test]
     fn a_value_at_a_bound_says_whether_the_bound_holds_it() {
         use crate::optim::Stop;
@@ -568,17 +591,8 @@ mod tests {
             let q = assess(
                 &o,
                 &Evidence {
-                    params: &params,
-                    std_errors: None,
-                    correlation: None,
-                    uncertainty_ran: false,
                     bound_changes: &[None, change],
-                    rms: &r,
-                    final_stop: Stop::FunctionTolerance,
-                    cancelled: false,
-                    polish_tolerance: 1e-7,
-                    alternatives: &[],
-                    cost: 0.09,
+                    ..evidence(&params, &r, Stop::FunctionTolerance, 0.09)
                 },
             );
             assert_eq!(q.verdict, Verdict::Suspect, "{q:?}");
@@ -619,22 +633,7 @@ mod tests {
         let params = [("k_p".to_string(), 0.4, 0.0, 5.0, false)];
         let verdict = |rms: f64, stop: Stop| {
             let r = [("t".into(), "head_dx_platform_m".into(), "mm".into(), rms)];
-            assess(
-                &o,
-                &Evidence {
-                    params: &params,
-                    std_errors: None,
-                    correlation: None,
-                    uncertainty_ran: false,
-                    bound_changes: &[],
-                    rms: &r,
-                    final_stop: stop,
-                    cancelled: false,
-                    polish_tolerance: 1e-7,
-                    alternatives: &[],
-                    cost: rms * rms,
-                },
-            )
+            assess(&o, &evidence(&params, &r, stop, rms * rms))
         };
         // at the noise: converged or not, good
         assert_eq!(verdict(0.3, Stop::FunctionTolerance).verdict, Verdict::Good);
@@ -663,22 +662,7 @@ mod tests {
         let params = [("k_p".to_string(), 0.4, 0.0, 5.0, false)];
         let verdict = |rms: f64| {
             let r = [("t".into(), "head_dx_platform_m".into(), "mm".into(), rms)];
-            assess(
-                &o,
-                &Evidence {
-                    params: &params,
-                    std_errors: None,
-                    correlation: None,
-                    uncertainty_ran: false,
-                    bound_changes: &[],
-                    rms: &r,
-                    final_stop: Stop::MaxGenerations,
-                    cancelled: false,
-                    polish_tolerance: 1e-7,
-                    alternatives: &[],
-                    cost: rms * rms,
-                },
-            )
+            assess(&o, &evidence(&params, &r, Stop::MaxGenerations, rms * rms))
         };
         // a residual at the floor: good (and the iteration limit is moot)
         let q = verdict(floor);
