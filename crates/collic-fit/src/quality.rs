@@ -84,14 +84,16 @@ impl BoundReading {
             BoundReading::Flat
         }
     }
+}
 
-    /// `held`, `flat` or `lower-inside`.
-    pub fn name(self) -> &'static str {
-        match self {
-            BoundReading::Held => "held",
-            BoundReading::Flat => "flat",
-            BoundReading::LowerInside => "lower-inside",
-        }
+/// Where a value at a bound is probed: [`BOUND_PROBE_FRACTION`] of the
+/// bound width inside from the nearer of `lo` and `hi`.
+pub fn bound_probe_point(value: f64, lo: f64, hi: f64) -> f64 {
+    let step = BOUND_PROBE_FRACTION * (hi - lo);
+    if value - lo <= hi - value {
+        value + step
+    } else {
+        value - step
     }
 }
 
@@ -624,6 +626,8 @@ mod tests {
         assert_eq!(BoundReading::of(0.00089, 0.09), BoundReading::Flat);
         assert_eq!(BoundReading::of(0.00091, 0.09), BoundReading::Held);
         assert_eq!(BoundReading::of(-0.00091, 0.09), BoundReading::LowerInside);
+        assert!((bound_probe_point(2.0, 0.0, 2.0) - 1.98).abs() < 1e-12);
+        assert!((bound_probe_point(0.0, 0.0, 0.3) - 0.003).abs() < 1e-12);
     }
 
     #[test]

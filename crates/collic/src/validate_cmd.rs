@@ -54,7 +54,7 @@ use collic_control::{ControllerKind, Scenario};
 use collic_fit::calibrate::{calibrate, Fidelity, Fit, Problem};
 use collic_fit::objective::{Target, TargetScore};
 use collic_fit::optim::{nelder_mead, pso, BatchCost, Bounds, PsoOptions, SwarmSize};
-use collic_fit::quality::{BoundReading, BOUND_PROBE_FRACTION};
+use collic_fit::quality::{bound_probe_point, BoundReading};
 use collic_model::variants::{nbdl_with, NbdlPassive};
 use collic_model::Model;
 use collic_sim::statics::{settle, SettleOptions};
@@ -1020,7 +1020,7 @@ fn report_row(
 }
 
 /// Why a parameter sits at its bound, read off one simulation with it
-/// [`BOUND_PROBE_FRACTION`] of its bound width inside ([`BoundReading`]).
+/// 1 % of its bound width inside ([`bound_probe_point`], [`BoundReading`]).
 #[derive(Debug, Clone, Serialize)]
 struct BoundProbe {
     /// The probed value.
@@ -1042,9 +1042,7 @@ fn probe_bound(
     (lo, hi): (f64, f64),
     cost: f64,
 ) -> Option<BoundProbe> {
-    let v = *x.get(i)?;
-    let step = BOUND_PROBE_FRACTION * (hi - lo);
-    let inside = if v - lo <= hi - v { v + step } else { v - step };
+    let inside = bound_probe_point(*x.get(i)?, lo, hi);
     let mut y = x.to_vec();
     y[i] = inside;
     let cost_change = problem.cost(&y).ok()? - cost;

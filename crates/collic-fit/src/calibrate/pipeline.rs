@@ -36,7 +36,7 @@ use crate::optim::{
     refine, spd_inverse, BatchCost, Bounds, Generation, LmCheckpoint, LmOptions, LmResult, Mapped,
     Progress, ProgressFn, RefineOptions, RefineResult, SearchMap, Stop,
 };
-use crate::quality::{assess, Evidence, BOUND_PROBE_FRACTION};
+use crate::quality::{assess, bound_probe_point, Evidence};
 use rayon::prelude::*;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
@@ -508,12 +508,7 @@ pub fn calibrate_checkpointed(
                 })
                 .unwrap_or(f64::NAN);
             let bound_cost_change = hess.as_ref().filter(|_| at_bound).map(|(h, ..)| {
-                let inward = if x[i] - f.lo <= f.hi - x[i] {
-                    1.0
-                } else {
-                    -1.0
-                };
-                let step = inward * BOUND_PROBE_FRACTION * w;
+                let step = bound_probe_point(x[i], f.lo, f.hi) - x[i];
                 gradient * step + 0.5 * h[i][i] * step * step
             });
             let (std_error, cip) = match &uncertainty {
