@@ -1088,6 +1088,17 @@ pub fn from_spec(params: &str) -> Result<Scenario, ControlError> {
 /// -30..45 deg by golden section (the cost is smooth and unimodal there in
 /// every public run).
 pub fn estimate_tilt(run: &RunFile, v0: [f64; 2]) -> Result<f64, ControlError> {
+    let end = run.t.last().copied().unwrap_or(0.0);
+    if end < TILT_WINDOW_S - 1e-9 {
+        return Err(ControlError::input(
+            format!("{}: time", run.source),
+            format!(
+                "the record ends at {end} s, before the end of the {} ms over which the \
+                 subject's initial inclination is estimated: give the inclination (--tilt DEG)",
+                TILT_WINDOW_S * 1e3
+            ),
+        ));
+    }
     let dx = run.need("head_x_rel_t1")?;
     let dz = run.need("head_z_rel_t1")?;
     let n = run
@@ -1438,14 +1449,18 @@ pub fn from_upload(
 
 /// The mean of the other runs of a folder as a prediction of run `k`:
 /// per measured channel, the mean of the others' references sampled on
-/// run `k`'s window grid (the population-average baseline).
+/// run `k`'s window grid (the population-average baseline). At each grid
+/// time only the runs whose record reaches it are averaged (a shorter
+/// record is not held at its last value); where none does, every run's
+/// last value is.
 pub fn mean_of_others(
     scenarios: &[Scenario],
     k: usize,
     name: &str,
     grid: &[f64],
 ) -> Option<Vec<f64>> {
-    let others: Vec<Vec<f64>> = scenarios
+    // (value, whether the record reaches the grid time) per other run.
+    let others: Vec<Vec<(f64, bool)>> = scenarios
         .iter()
         .enumerate()
         .filter(|(j, _)| *j != k)
@@ -1457,16 +1472,28 @@ pub fn mean_of_others(
                 .find(|c| c.name == name)?
                 .reference
                 .as_ref()?;
-            Some(grid.iter().map(|&x| interp(&r.t, &r.v, x)).collect())
+            let end = r.t.last().copied()?;
+            Some(
+                grid.iter()
+                    .map(|&x| (interp(&r.t, &r.v, x), x <= end + 1e-9))
+                    .collect(),
+            )
         })
         .collect();
     if others.is_empty() {
         return None;
     }
-    let n = others.len() as f64;
+    let mean = |vals: Vec<f64>| vals.iter().sum::<f64>() / vals.len() as f64;
     Some(
         (0..grid.len())
-            .map(|i| others.iter().map(|o| o[i]).sum::<f64>() / n)
+            .map(|i| {
+                let covering: Vec<f64> = others.iter().filter(|o| o[i].1).map(|o| o[i].0).collect();
+                if covering.is_empty() {
+                    mean(others.iter().map(|o| o[i].0).collect())
+                } else {
+                    mean(covering)
+                }
+            })
             .collect(),
     )
 }
@@ -1623,6 +1650,40 @@ mod tests {
         run.columns.retain(|(n, _)| n != "head_az");
         let c = accelerometer_check(&run);
         assert_eq!(c.len(), 1, "{c:?}");
+    }
+
+    /// The mean of the others averages, at each time, the runs whose
+    /// record reaches it: a shorter record is not held at its last value.
+    #[test]
+    fn the_mean_of_others_leaves_out_a_record_that_has_ended() {
+        let dt = 5e-4;
+        let run = |rate: f64, n: usize| {
+            let t: Vec<f64> = (0..n).map(|i| i as f64 * dt).collect();
+            let zero = vec![0.0; n];
+            let mut columns: Vec<(String, Vec<f64>)> =
+                ["t1_ax", "t1_az", "t1_x", "t1_z", "t1_roty"]
+                    .iter()
+                    .map(|c| (c.to_string(), zero.clone()))
+                    .collect();
+            columns.push(("head_roty".into(), t.iter().map(|t| rate * t).collect()));
+            columns.push(("head_x_rel_t1".into(), t.iter().map(|t| 0.1 * t).collect()));
+            columns.push(("head_z_rel_t1".into(), zero.clone()));
+            let r = RunFile {
+                source: format!("rate {rate}"),
+                t,
+                columns,
+            };
+            scenario(&r, &NbdlOptions::default()).unwrap()
+        };
+        // Run 0 is predicted by run 1 (ends at 0.2 s) and run 2 (0.3 s).
+        let runs = [run(1.0, 600), run(2.0, 401), run(4.0, 600)];
+        let grid = [0.1, 0.2, 0.24];
+        let m = mean_of_others(&runs, 0, CHANNELS[0], &grid).unwrap();
+        let deg = 180.0 / std::f64::consts::PI;
+        let want = [3.0 * 0.1 * deg, 3.0 * 0.2 * deg, 4.0 * 0.24 * deg];
+        for (m, w) in m.iter().zip(want) {
+            assert!((m - w).abs() < 1e-9 * w, "{m} vs {w}");
+        }
     }
 
     #[test]

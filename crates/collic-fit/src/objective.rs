@@ -332,6 +332,64 @@ impl Target {
         Ok(out)
     }
 
+    /// Whether `metric` can rate this target at all: a rating objective
+    /// (ISO/TS 18571, CORA) rates the measured values against themselves
+    /// and must get a number. A channel that does not move over the window
+    /// (a record that ends before the motion, a constant column) has no
+    /// rating, so every simulation would cost 1 and the search would return
+    /// its first point. Mean squared error is always defined.
+    pub fn rating_check(&self, metric: Metric) -> Result<(), FitError> {
+        let why = match metric {
+            Metric::Mse => return Ok(()),
+            Metric::Iso18571 => iso18571::rate(&self.values, &self.values, self.step)
+                .err()
+                .map(|e| e.to_string()),
+            Metric::Cora => cora::rate(
+                &self.values,
+                &self.values,
+                self.step,
+                &cora::CoraParams::pdb(),
+            )
+            .err()
+            .map(|e| e.to_string()),
+        };
+        match why {
+            None => Ok(()),
+            Some(why) => {
+                let (a, b) = (
+                    self.grid.first().copied().unwrap_or(0.0),
+                    self.grid.last().copied().unwrap_or(0.0),
+                );
+                let span = self
+                    .values
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                        (lo.min(*v), hi.max(*v))
+                    });
+                Err(FitError::input(
+                    format!("channel `{}`", self.column_or_channel()),
+                    format!(
+                        "{} cannot rate it over the window {a:.4}-{b:.4} s ({} samples, values {:.4e} to {:.4e} {}): {why}; \
+                         give a record that covers the motion, or use the mse objective",
+                        metric.name(),
+                        self.values.len(),
+                        span.0,
+                        span.1,
+                        self.unit
+                    ),
+                ))
+            }
+        }
+    }
+
+    fn column_or_channel(&self) -> &str {
+        if self.column == "reference" {
+            &self.channel
+        } else {
+            &self.column
+        }
+    }
+
     /// Cost of `sim` (on the grid) under `metric`.
     pub fn cost(&self, metric: Metric, sim: &[f64]) -> f64 {
         match metric {

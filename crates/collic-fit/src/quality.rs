@@ -315,7 +315,12 @@ pub fn assess(objective: &Objective, e: &Evidence<'_>) -> Quality {
         let floor = t
             .map(|t| residual_floor(&t.values, e.polish_tolerance))
             .unwrap_or(0.0);
-        let ratio = noise.map(|n| rms / n.max(floor).max(1e-300));
+        // A measured channel that is 0 throughout has neither noise nor a
+        // floor: nothing to judge its residual against.
+        let ratio = noise
+            .map(|n| n.max(floor))
+            .filter(|s| *s >= f64::MIN_POSITIVE)
+            .map(|s| rms / s);
         match ratio {
             Some(r) => {
                 let sev = sev_of_ratio(r);
@@ -351,7 +356,7 @@ pub fn assess(objective: &Objective, e: &Evidence<'_>) -> Quality {
             "no_noise_estimate",
             Verdict::Good,
             format!(
-                "no noise estimate for {} (too few samples): residual not judged",
+                "no noise estimate for {} (too few samples, or a measured channel that is 0 throughout): residual not judged",
                 missing.join(", ")
             ),
         );
@@ -628,6 +633,29 @@ mod tests {
         assert_eq!(BoundReading::of(-0.00091, 0.09), BoundReading::LowerInside);
         assert!((bound_probe_point(2.0, 0.0, 2.0) - 1.98).abs() < 1e-12);
         assert!((bound_probe_point(0.0, 0.0, 0.3) - 0.003).abs() < 1e-12);
+    }
+
+    /// A measured channel that is 0 throughout (noise estimate 0, floor 0)
+    /// is not judged against a zero noise (the ratio used to be the rms
+    /// divided by 1e-300, printed as a 300-digit number).
+    #[test]
+    fn a_channel_that_is_zero_throughout_has_no_residual_ratio() {
+        use crate::optim::Stop;
+        let mut o = objective();
+        let t = &mut o.cases[0].targets[0];
+        t.values.iter_mut().for_each(|v| *v = 0.0);
+        t.noise_std = Some(0.0);
+        let params = [("k_p".to_string(), 0.4, 0.0, 5.0, false)];
+        let r = [("t".into(), "head_dx_platform_m".into(), "mm".into(), 0.01)];
+        let q = assess(&o, &evidence(&params, &r, Stop::FunctionTolerance, 1e-4));
+        assert!(q.reasons.iter().all(|f| f.code != "residual"), "{q:?}");
+        assert!(
+            q.reasons
+                .iter()
+                .any(|f| f.code == "no_noise_estimate" && f.message.contains("0 throughout")),
+            "{q:?}"
+        );
+        assert_eq!(q.residuals[0].ratio, None, "{q:?}");
     }
 
     #[test]

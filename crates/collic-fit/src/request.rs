@@ -708,7 +708,16 @@ impl CalibrationRequest {
                     upload.traces = vec![];
                     // Its named points (T1, head) are markers of the NBDL variant.
                     upload.model.get_or_insert_with(|| NBDL_MODEL.to_string());
-                    return upload.problem(&[], models, limits);
+                    // Its channels are the file's columns: a channel the
+                    // objective cannot rate is the trace's fault.
+                    return upload.problem(&[], models, limits).map_err(|mut e| {
+                        for f in &mut e.0 {
+                            if let Some(col) = f.field.strip_prefix("scenario/") {
+                                f.field = format!("{}/{col}", self.trace_field(0));
+                            }
+                        }
+                        e
+                    });
                 }
                 Err(p) => {
                     errs.push(FieldError::new(p.field, p.message));
@@ -840,6 +849,10 @@ impl CalibrationRequest {
                             e,
                         )
                     })?;
+                for t in &targets {
+                    t.rating_check(metric)
+                        .map_err(|e| fit_error(&format!("scenario/{}", t.channel), e))?;
+                }
                 cases.push(Case {
                     name: describe(sc),
                     scenario: sc.clone(),
@@ -902,6 +915,10 @@ impl CalibrationRequest {
                         let f = target_field(&e, &tfield);
                         fit_error(&f, e)
                     })?;
+                for t in &targets {
+                    t.rating_check(metric)
+                        .map_err(|e| fit_error(&format!("{tfield}/{}", t.column), e))?;
+                }
                 cases.push(Case {
                     name: spec.name.clone().unwrap_or(tfield),
                     scenario: sc.clone(),

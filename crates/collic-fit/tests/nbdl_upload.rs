@@ -75,4 +75,24 @@ fn an_uploaded_nbdl_run_is_its_own_scenario() {
         e.0.iter().any(|f| f.field.starts_with("trace")),
         "the error names the trace: {e:?}"
     );
+
+    // A record that ends before the head moves (the first 20 samples):
+    // ISO/TS 18571 cannot rate its channels, so the request is refused,
+    // naming the trace's column, instead of fitting a constant cost.
+    let tiny = text.lines().take(21).collect::<Vec<_>>().join("\n");
+    let Err(e) = request("nbdl-frontal", &name).problem(&[Some(tiny.as_bytes())], &models, &limits)
+    else {
+        panic!("a record without motion must be refused");
+    };
+    assert!(
+        e.0.iter()
+            .any(|f| f.field.starts_with("trace/head_")
+                && f.reason.contains("iso18571 cannot rate it")),
+        "{e:?}"
+    );
+    // The same record under the mse objective is a valid (if short) fit.
+    let mut mse = request("nbdl-frontal", &name);
+    mse.objective = serde_json::from_value(json!("mse")).expect("objective");
+    mse.problem(&[Some(tiny.as_bytes())], &models, &limits)
+        .expect("mse rates any record");
 }

@@ -52,7 +52,7 @@ use anyhow::{bail, Context, Result};
 use collic_control::nbdl::{self, HeadPoint, NbdlOptions, RunFile, T1Point};
 use collic_control::{ControllerKind, Scenario};
 use collic_fit::calibrate::{calibrate, Fidelity, Fit, Problem};
-use collic_fit::objective::{Target, TargetScore};
+use collic_fit::objective::{Metric, Target, TargetScore};
 use collic_fit::optim::{nelder_mead, pso, BatchCost, Bounds, PsoOptions, SwarmSize};
 use collic_fit::quality::{bound_probe_point, BoundReading};
 use collic_model::variants::{nbdl_with, NbdlPassive};
@@ -291,6 +291,20 @@ fn run_filter(fit: &FitSettings) -> Result<Option<Vec<u32>>> {
         .transpose()
 }
 
+/// Whether ISO/TS 18571 (the command's objective) can rate every channel
+/// of a run's scenario over its window ([`Target::rating_check`]): a record
+/// that ends before the head moves cannot be fitted, and is reported as
+/// unreadable rather than fitted to a constant cost.
+fn ratable(s: &Scenario) -> Result<()> {
+    let w = s
+        .window
+        .ok_or_else(|| anyhow::anyhow!("scenario `{}` has no window", s.name))?;
+    for c in &s.output.channels {
+        Target::from_reference(s, &c.name, &w, 1.0)?.rating_check(Metric::Iso18571)?;
+    }
+    Ok(())
+}
+
 /// Parse every run file of the folders; errors are printed and counted.
 fn load_runs(
     dirs: &[PathBuf],
@@ -349,7 +363,12 @@ fn load_runs(
                 tilt: t,
                 ..opts.clone()
             };
-            match nbdl::scenario(&r, &o) {
+            match nbdl::scenario(&r, &o)
+                .map_err(anyhow::Error::from)
+                .and_then(|s| {
+                    ratable(&s).with_context(|| path.display().to_string())?;
+                    Ok(s)
+                }) {
                 Ok(scenario) => {
                     let label = nbdl::run_number(&path)
                         .map(|r| r.to_string())
@@ -369,12 +388,12 @@ fn load_runs(
                     });
                 }
                 Err(e) => {
-                    eprintln!("error: {e}");
+                    eprintln!("error: {e:#}");
                     failed += 1;
                 }
             }
         }
-        // The baseline uses every parsed run of the folder; the filter
+        // The baseline uses every readable run of the folder; the filter
         // only selects which runs are fitted.
         if let Some(only) = only {
             runs.iter_mut().for_each(|r| {
@@ -662,6 +681,9 @@ struct RunReport {
     /// Where `tilt_deg` comes from: `fixed`, `estimate` or
     /// `folder-median`.
     tilt_source: TiltSource,
+    /// The rated (and simulated) window (s): 0-250 ms, or up to the end of
+    /// a shorter record.
+    window_s: [f64; 2],
     parameters: Vec<serde_json::Value>,
     at_bound: usize,
     /// Peak change of the head-T1 distance over the window (mm; the sample
@@ -997,6 +1019,10 @@ fn report_row(
         beats_baseline: baseline_iso.map(|b| iso > b),
         tilt_deg: run.tilt.to_degrees(),
         tilt_source: run.tilt_source,
+        window_s: run
+            .scenario
+            .window
+            .map_or([0.0, run.scenario.duration], |w| [w.start, w.end]),
         parameters: fit
             .fitted
             .iter()
@@ -1141,8 +1167,18 @@ fn row_line(r: &RunReport) -> String {
         ),
         None => "no mean-of-others baseline (no other run in the folder)".to_string(),
     };
+    // A record shorter than the format's window is rated on what it has.
+    let window = if r.window_s[1] < nbdl::WINDOW_END_S - 1e-9 {
+        format!(
+            ", window {:.0}-{:.0} ms: the record ends there",
+            r.window_s[0] * 1e3,
+            r.window_s[1] * 1e3
+        )
+    } else {
+        String::new()
+    };
     format!(
-        "{} {} {} (tilt {:.1} deg): ISO {:.3} ({}), CORA {:.3} | {base} | {} | {} sims, {:.1} s{stretch}",
+        "{} {} {} (tilt {:.1} deg{window}): ISO {:.3} ({}), CORA {:.3} | {base} | {} | {} sims, {:.1} s{stretch}",
         r.folder,
         r.run,
         r.controller,

@@ -243,6 +243,95 @@ fn controllers_and_scenario_simulation_work_end_to_end() {
 /// JSON report and one SVG per run; the broken file is named with its
 /// line and column and makes the exit code 1. Small search budget (the
 /// test checks the command, not the fit quality).
+/// A record shorter than the 250 ms window is rated on what it has and
+/// says so; one that ends before the head moves is not fitted: without
+/// `--tilt` its inclination cannot be estimated, with it no channel can be
+/// rated. Either is reported as an unreadable file, naming it.
+#[test]
+fn validate_nbdl_rates_a_short_record_on_what_it_has_and_refuses_one_without_motion() {
+    let Some(sh) = shared() else { return };
+    let src = sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1593.csv");
+    let Ok(text) = std::fs::read_to_string(&src) else {
+        println!("SKIP: {} not found", src.display());
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("collic-validate-short-{}", std::process::id()));
+    let runs = dir.join("short-set");
+    std::fs::create_dir_all(&runs).unwrap();
+    let head = |rows: usize| text.lines().take(rows + 1).collect::<Vec<_>>().join("\n") + "\n";
+    std::fs::write(runs.join("full_run1.csv"), &text).unwrap();
+    // 0-200 ms (401 samples at 0.5 ms) and 0-9.5 ms (20 samples).
+    std::fs::write(runs.join("cut_run2.csv"), head(401)).unwrap();
+    std::fs::write(runs.join("tiny_run3.csv"), head(20)).unwrap();
+    let report = dir.join("report.json");
+    let budget = [
+        "--controller",
+        "pd",
+        "--swarm",
+        "6",
+        "--generations",
+        "2",
+        "--refine-iterations",
+        "1",
+    ];
+    let mut args = vec![
+        "validate",
+        "nbdl",
+        runs.to_str().unwrap(),
+        "-o",
+        report.to_str().unwrap(),
+    ];
+    args.extend(budget);
+    let (code, out, err) = collic(&args);
+    assert_eq!(code, 1, "{out}\n{err}");
+    assert!(
+        err.contains("tiny_run3.csv: time: the record ends at 0.0095 s")
+            && err.contains("--tilt DEG"),
+        "{err}"
+    );
+    let cut = line_starting(&out, "short-set 2 pd");
+    assert!(
+        cut.contains("window 0-200 ms: the record ends there"),
+        "{cut}"
+    );
+    let full = line_starting(&out, "short-set 1 pd");
+    assert!(!full.contains("window"), "{full}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["unreadable_files"], 1);
+    let window = |run: &str| {
+        let row = r["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["run"] == run)
+            .unwrap();
+        (
+            row["window_s"][0].as_f64().unwrap(),
+            row["window_s"][1].as_f64().unwrap(),
+        )
+    };
+    assert_eq!(window("1"), (0.0, 0.25));
+    assert_eq!(window("2"), (0.0, 0.2));
+    // With the inclination given, the 9.5 ms record is read but cannot be
+    // rated: the head has not moved yet.
+    std::fs::remove_file(runs.join("full_run1.csv")).unwrap();
+    std::fs::remove_file(runs.join("cut_run2.csv")).unwrap();
+    let mut args = vec!["validate", "nbdl", runs.to_str().unwrap(), "--tilt", "5"];
+    args.extend(budget);
+    let (code, out, err) = collic(&args);
+    assert_ne!(code, 0, "{out}\n{err}");
+    assert!(
+        err.contains("tiny_run3.csv")
+            && err.contains("channel `head_")
+            && err.contains("`: iso18571 cannot rate it over the window 0.0000-0.0090 s")
+            && err.contains("give a record that covers the motion"),
+        "{err}"
+    );
+    assert!(!out.contains("tiny_run3 pd"), "{out}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn validate_nbdl_fits_any_folder_in_the_format() {
     let Some(sh) = shared() else { return };
