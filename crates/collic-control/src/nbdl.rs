@@ -64,8 +64,11 @@
 //! posture relative to the model's neutral one); [`estimate_tilt`] gives
 //! it from the run's own head-T1 kinematics (`collic validate nbdl
 //! --tilt auto`, the default there) and [`inclined_stim_init`] the
-//! stimulation that holds the neutral neck in that posture. Specs and
-//! uploads default to 0 (upright).
+//! stimulation that holds the neutral neck in that posture. A spec or
+//! upload without `tilt` (or with `tilt=auto`) built for the model it is
+//! fitted on (`collic calibrate`, the service, campaigns) takes the
+//! estimate as [`auto_tilt`] does; built without a model (`collic
+//! simulate`, the `run=N` built-in parameter) it starts upright (0).
 //!
 //! # Named points
 //!
@@ -987,13 +990,24 @@ pub fn run_path(set: Option<&str>, run: u32) -> Result<PathBuf, ControlError> {
 
 /// The scenario for a spec's parameters (the part after `nbdl-frontal:`):
 /// `set=8g|12g|15g,run=N`, `run=N` (any set), or `file=PATH`, each with
-/// optional `head=cg|ao`, `t1=ao|joint` and `duration=S`. An empty spec is
-/// the first run of the 15 g set.
-pub fn from_spec(params: &str) -> Result<Scenario, ControlError> {
+/// optional `head=cg|ao`, `t1=ao|joint`, `duration=S` and `tilt=DEG|auto`.
+/// An empty spec is the first run of the 15 g set.
+///
+/// `model` is the model the scenario will be fitted on, when the caller
+/// knows it: then a spec without `tilt` (or with `tilt=auto`) starts at the
+/// run's estimated inclination ([`auto_tilt`], the run file's folder for
+/// the fallback), as `collic validate nbdl` does; without it a spec without
+/// `tilt` starts at the model's neutral posture (0) and `tilt=auto` is an
+/// error.
+pub fn from_spec(
+    params: &str,
+    model: Option<&collic_sim::SimModel>,
+) -> Result<Scenario, ControlError> {
     let mut set = None;
     let mut run = None;
     let mut file = None;
     let mut opts = NbdlOptions::default();
+    let mut tilt = TiltSpec::Absent;
     for kv in params.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (k, v) = kv.split_once('=').ok_or_else(|| {
             ControlError::input(format!("nbdl-frontal: `{kv}`"), "expected name=value")
@@ -1030,13 +1044,8 @@ pub fn from_spec(params: &str) -> Result<Scenario, ControlError> {
                 })?
             }
             "tilt" => {
-                let deg: f64 = v.parse().map_err(|_| {
-                    ControlError::input(
-                        "nbdl-frontal: tilt",
-                        format!("`{v}` is not a number of degrees"),
-                    )
-                })?;
-                opts.tilt = deg.to_radians();
+                tilt =
+                    TiltSpec::parse(v).map_err(|m| ControlError::input("nbdl-frontal: tilt", m))?
             }
             _ => {
                 return Err(ControlError::UnknownParam {
@@ -1074,7 +1083,116 @@ pub fn from_spec(params: &str) -> Result<Scenario, ControlError> {
             })?
         }
     };
-    scenario(&RunFile::load(&path)?, &opts)
+    let run = RunFile::load(&path)?;
+    let how = tilt.apply(&mut opts, &run, model, path.parent())?;
+    let mut sc = scenario(&run, &opts)?;
+    sc.description += &how;
+    Ok(sc)
+}
+
+/// A spec's `tilt`: absent, `auto`, or degrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum TiltSpec {
+    Absent,
+    Auto,
+    Deg(f64),
+}
+
+impl TiltSpec {
+    fn parse(v: &str) -> Result<TiltSpec, String> {
+        if v == "auto" {
+            return Ok(TiltSpec::Auto);
+        }
+        v.parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .map(TiltSpec::Deg)
+            .ok_or_else(|| format!("`{v}` is neither a number of degrees nor `auto`"))
+    }
+
+    /// Set `opts.tilt` for `run`; returns what the scenario's description
+    /// adds about where the inclination came from.
+    fn apply(
+        self,
+        opts: &mut NbdlOptions,
+        run: &RunFile,
+        model: Option<&collic_sim::SimModel>,
+        folder: Option<&Path>,
+    ) -> Result<String, ControlError> {
+        let model = match (self, model) {
+            (TiltSpec::Deg(d), _) => {
+                opts.tilt = d.to_radians();
+                return Ok(String::new());
+            }
+            (TiltSpec::Absent, None) => return Ok(String::new()),
+            (TiltSpec::Auto, None) => {
+                return Err(ControlError::input(
+                    "nbdl-frontal: tilt",
+                    "`auto` needs the model the run is fitted on (collic calibrate and the \
+                     service give it); give a number of degrees here",
+                ))
+            }
+            (_, Some(m)) => m,
+        };
+        let v0 = initial_vector(model, opts)?;
+        let (t, source) = auto_tilt(run, v0, folder)?;
+        opts.tilt = t;
+        Ok(format!(" (inclination {source})"))
+    }
+}
+
+/// Whether a run's head x and z displacements pass their accelerometer
+/// check ([`accelerometer_check`]), so that [`estimate_tilt`], which reads
+/// exactly those displacements, can use them.
+pub fn displacements_trusted(checks: &[ChannelCheck]) -> bool {
+    !checks
+        .iter()
+        .any(|c| c.inconsistent && c.channel != "head_roty_deg")
+}
+
+/// Median of a list (`None` when it is empty).
+pub fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    (n > 0).then(|| 0.5 * (v[(n - 1) / 2] + v[n / 2]))
+}
+
+/// A run's initial inclination as `collic validate nbdl --tilt auto` takes
+/// it (rad, and where it comes from): its own [`estimate_tilt`], unless its
+/// head x or z displacement fails its accelerometer check; then the median
+/// estimate of the other run files of `folder` that pass theirs, or its
+/// own estimate after all when there is no folder (an upload) or no such
+/// run, said so.
+pub fn auto_tilt(
+    run: &RunFile,
+    v0: [f64; 2],
+    folder: Option<&Path>,
+) -> Result<(f64, &'static str), ControlError> {
+    let own = estimate_tilt(run, v0)?;
+    if displacements_trusted(&accelerometer_check(run)) {
+        return Ok((own, "estimated from the run"));
+    }
+    let me = Path::new(&run.source);
+    let others = match folder {
+        Some(f) => run_files(f)?
+            .iter()
+            .filter(|p| p.file_name() != me.file_name())
+            .filter_map(|p| RunFile::load(p).ok())
+            .filter(|r| displacements_trusted(&accelerometer_check(r)))
+            .filter_map(|r| estimate_tilt(&r, v0).ok())
+            .collect(),
+        None => vec![],
+    };
+    Ok(match median(others) {
+        Some(m) => (
+            m,
+            "the median estimate of the folder's other runs: a head displacement channel fails its accelerometer check",
+        ),
+        None => (
+            own,
+            "its own estimate although a head displacement channel fails its accelerometer check",
+        ),
+    })
 }
 
 /// Estimate a run's initial inclination from its own kinematics: the head
@@ -1094,7 +1212,8 @@ pub fn estimate_tilt(run: &RunFile, v0: [f64; 2]) -> Result<f64, ControlError> {
             format!("{}: time", run.source),
             format!(
                 "the record ends at {end} s, before the end of the {} ms over which the \
-                 subject's initial inclination is estimated: give the inclination (--tilt DEG)",
+                 subject's initial inclination is estimated: give the inclination (tilt=DEG \
+                 in a scenario spec, --tilt DEG for validate nbdl)",
                 TILT_WINDOW_S * 1e3
             ),
         ));
@@ -1377,12 +1496,14 @@ pub fn from_upload(
     params: &str,
     trace_field: &str,
     scenario_field: &str,
+    model: Option<&collic_sim::SimModel>,
 ) -> Result<Scenario, UploadProblem> {
     let opt_err = |name: &str, message: String| UploadProblem {
         field: format!("{scenario_field}/{name}"),
         message,
     };
     let mut opts = NbdlOptions::default();
+    let mut tilt = TiltSpec::Absent;
     for kv in params.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let Some((k, v)) = kv.split_once('=') else {
             return Err(UploadProblem {
@@ -1394,18 +1515,14 @@ pub fn from_upload(
         match k {
             "head" => opts.head = HeadPoint::parse(v).map_err(|e| opt_err(k, e.to_string()))?,
             "t1" => opts.t1 = T1Point::parse(v).map_err(|e| opt_err(k, e.to_string()))?,
-            "duration" | "tilt" => {
-                let x: f64 = v
+            "duration" => {
+                opts.duration = v
                     .parse()
                     .ok()
                     .filter(|x: &f64| x.is_finite())
                     .ok_or_else(|| opt_err(k, format!("`{v}` is not a number")))?;
-                if k == "duration" {
-                    opts.duration = x;
-                } else {
-                    opts.tilt = x.to_radians();
-                }
             }
+            "tilt" => tilt = TiltSpec::parse(v).map_err(|m| opt_err(k, m))?,
             "set" | "run" | "file" => {
                 return Err(opt_err(
                     k,
@@ -1436,7 +1553,13 @@ pub fn from_upload(
             None => format!("{source}: {}", e.message),
         },
     })?;
-    scenario(&run, &opts).map_err(|e| match e {
+    let how = tilt
+        .apply(&mut opts, &run, model, None)
+        .map_err(|e| match e {
+            ControlError::Input { message, .. } => opt_err("tilt", message),
+            other => opt_err("tilt", other.to_string()),
+        })?;
+    let mut sc = scenario(&run, &opts).map_err(|e| match e {
         ControlError::Input { field, message } if field.starts_with("nbdl-frontal: ") => {
             opt_err(field.trim_start_matches("nbdl-frontal: "), message)
         }
@@ -1444,7 +1567,9 @@ pub fn from_upload(
             field: trace_field.into(),
             message: other.to_string(),
         },
-    })
+    })?;
+    sc.description += &how;
+    Ok(sc)
 }
 
 /// The mean of the other runs of a folder as a prediction of run `k`:

@@ -524,7 +524,7 @@ impl Scenario {
                     u32::MAX as f64,
                     "NBDL run number: the run file of that number in any \
                      $COLLIC_SHARED/data/nbdl-<set>-frontal/ folder (the spec form \
-                     `nbdl-frontal:set=8g,run=N`, `nbdl-frontal:file=PATH` also takes head=cg|ao, t1=ao|joint, tilt=DEG)",
+                     `nbdl-frontal:set=8g,run=N`, `nbdl-frontal:file=PATH` also takes head=cg|ao, t1=ao|joint, tilt=DEG|auto: without it, a calibration starts at the run's estimated inclination)",
                 ),
             ],
             "lateral-pulse" => vec![
@@ -568,7 +568,7 @@ impl Scenario {
                         format!("{run} is not a run number"),
                     ));
                 }
-                crate::nbdl::from_spec(&format!("run={}", run as u32))?
+                crate::nbdl::from_spec(&format!("run={}", run as u32), None)?
             }
             "lateral-pulse" => lateral_pulse(p.get("peak_g"), p.get("pulse_duration")),
             _ => unreachable!("builtin_schema rejected unknown names"),

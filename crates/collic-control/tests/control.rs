@@ -1145,26 +1145,125 @@ fn nbdl_specs_find_every_run_present() {
         let files = collic_control::nbdl::run_files(&collic_control::nbdl::set_dir(set)).unwrap();
         for p in files {
             let run = collic_control::nbdl::run_number(&p).unwrap();
-            let a = collic_control::nbdl::from_spec(&format!("set={set},run={run}")).unwrap();
-            let b = collic_control::nbdl::from_spec(&format!("file={}", p.display())).unwrap();
+            let a = collic_control::nbdl::from_spec(&format!("set={set},run={run}"), None).unwrap();
+            let b =
+                collic_control::nbdl::from_spec(&format!("file={}", p.display()), None).unwrap();
             assert_eq!(a.output, b.output);
             n += 1;
         }
     }
     assert!(n >= 19, "{n} runs");
-    let a = collic_control::nbdl::from_spec("run=1613").unwrap();
+    let a = collic_control::nbdl::from_spec("run=1613", None).unwrap();
     assert!(a.description.contains("1613"));
-    let e = err_of(collic_control::nbdl::from_spec("set=12g,run=1635"));
+    let e = err_of(collic_control::nbdl::from_spec("set=12g,run=1635", None));
     assert!(
         e.contains("run 1635 is not in") && e.contains("1607"),
         "{e}"
     );
-    let e = err_of(collic_control::nbdl::from_spec("set=12g,run=1607,head=ear"));
+    let e = err_of(collic_control::nbdl::from_spec(
+        "set=12g,run=1607,head=ear",
+        None,
+    ));
     assert!(e.contains("head") && e.contains("cg"), "{e}");
     let e = err_of(collic_control::nbdl::from_spec(
         "set=12g,run=1607,colour=red",
+        None,
     ));
     assert!(e.contains("colour"), "{e}");
+}
+
+/// Fitted on a model, a spec without `tilt` starts at the run's estimated
+/// inclination, as `collic validate nbdl` does: its own estimate, or for a
+/// run whose head displacement fails its accelerometer check (1613's z) the
+/// median estimate of its folder's other runs. `tilt=DEG` wins, `tilt=auto`
+/// is the same as no `tilt`, and `tilt=auto` without a model is an error.
+#[test]
+fn nbdl_specs_on_a_model_start_at_the_estimated_inclination() {
+    use collic_control::nbdl::{self, from_spec, from_upload, NbdlOptions, RunFile};
+    let (Some(p1596), Some(p1613)) = (nbdl_run("8g", 1596), nbdl_run("12g", 1613)) else {
+        return;
+    };
+    let model = collic_model::Model::load(&root().join("models/hyoid-1.2-nbdl.json")).unwrap();
+    let sim = SimModel::new(&model).unwrap();
+    let v0 = nbdl::initial_vector(&sim, &NbdlOptions::default()).unwrap();
+    let estimate = |p: &std::path::Path| {
+        nbdl::estimate_tilt(&RunFile::load(p).unwrap(), v0)
+            .unwrap()
+            .to_degrees()
+    };
+    let est = estimate(&p1596);
+    assert!((5.0..25.0).contains(&est), "{est}");
+    let auto = from_spec("set=8g,run=1596", Some(&sim)).unwrap();
+    let fixed = from_spec(&format!("set=8g,run=1596,tilt={est}"), None).unwrap();
+    assert_eq!(
+        auto.description,
+        format!("{} (inclination estimated from the run)", fixed.description)
+    );
+    assert!(
+        auto.description
+            .contains(&format!("initial inclination {est:.1} deg")),
+        "{}",
+        auto.description
+    );
+    assert_eq!(
+        from_spec("set=8g,run=1596,tilt=auto", Some(&sim))
+            .unwrap()
+            .description,
+        auto.description
+    );
+    let zero = from_spec("set=8g,run=1596,tilt=0", Some(&sim)).unwrap();
+    assert!(
+        zero.description.contains("initial inclination 0.0 deg")
+            && !zero.description.contains("estimated"),
+        "{}",
+        zero.description
+    );
+    let e = err_of(from_spec("set=8g,run=1596,tilt=auto", None));
+    assert!(e.contains("tilt") && e.contains("needs the model"), "{e}");
+    let e = err_of(from_spec("set=8g,run=1596,tilt=steep", None));
+    assert!(e.contains("`steep` is neither"), "{e}");
+    // 1613: the median estimate of the other 12 g runs that pass their check.
+    let others: Vec<f64> = nbdl::run_files(p1613.parent().unwrap())
+        .unwrap()
+        .iter()
+        .filter(|p| **p != p1613)
+        .filter(|p| {
+            nbdl::displacements_trusted(&nbdl::accelerometer_check(&RunFile::load(p).unwrap()))
+        })
+        .map(|p| estimate(p))
+        .collect();
+    assert!(others.len() >= 4, "{others:?}");
+    let m = nbdl::median(others).unwrap();
+    let sc = from_spec("set=12g,run=1613", Some(&sim)).unwrap();
+    assert!(
+        sc.description
+            .contains(&format!("initial inclination {m:.1} deg"))
+            && sc
+                .description
+                .contains("the median estimate of the folder's other runs"),
+        "{}",
+        sc.description
+    );
+    // An upload has no folder: its own estimate, said so.
+    let bytes = std::fs::read(&p1596).unwrap();
+    let up = from_upload(&bytes, "u.csv", "", "trace", "scenario", Some(&sim)).unwrap();
+    assert!(
+        up.description
+            .ends_with("(inclination estimated from the run)")
+            && up
+                .description
+                .contains(&format!("initial inclination {est:.1} deg")),
+        "{}",
+        up.description
+    );
+    let bytes = std::fs::read(&p1613).unwrap();
+    let up = from_upload(&bytes, "u.csv", "", "trace", "scenario", Some(&sim)).unwrap();
+    assert!(
+        up.description
+            .contains("its own estimate although a head displacement channel fails"),
+        "{}",
+        up.description
+    );
 }
 
 /// A forward-inclined start (the subject's seated posture): the
@@ -1226,30 +1325,30 @@ fn nbdl_uploads_build_the_scenario_and_name_request_fields() {
         return;
     };
     let bytes = std::fs::read(&path).unwrap();
-    let sc = from_upload(&bytes, "upload.csv", "head=ao", "trace", "scenario").unwrap();
+    let sc = from_upload(&bytes, "upload.csv", "head=ao", "trace", "scenario", None).unwrap();
     let from_file =
-        collic_control::nbdl::from_spec(&format!("file={},head=ao", path.display())).unwrap();
+        collic_control::nbdl::from_spec(&format!("file={},head=ao", path.display()), None).unwrap();
     assert_eq!(sc.output, from_file.output);
     assert_eq!(sc.duration, from_file.duration);
     assert!(sc.description.contains("upload.csv"), "{}", sc.description);
     // A BOM is skipped.
     let mut bom = "\u{feff}".as_bytes().to_vec();
     bom.extend_from_slice(&bytes);
-    assert!(from_upload(&bom, "u.csv", "", "trace", "scenario").is_ok());
+    assert!(from_upload(&bom, "u.csv", "", "trace", "scenario", None).is_ok());
     // Bad file: NaN on line 3 of column t1_ax_g.
     let csv = nbdl_csv(&[
         "0,0,0,0,0,0,0,0",
         "0.001,NaN,0,0,0,0,0,0",
         "0.002,1,1,0,0,1,0,1",
     ]);
-    let e = from_upload(csv.as_bytes(), "u.csv", "", "traces/0", "scenario").unwrap_err();
+    let e = from_upload(csv.as_bytes(), "u.csv", "", "traces/0", "scenario", None).unwrap_err();
     assert_eq!(e.field, "traces/0/t1_ax_g", "{e}");
     assert!(
         e.message.contains("line 3") && e.message.contains("NaN"),
         "{e}"
     );
     // Not UTF-8.
-    let e = from_upload(&[0xff, 0xfe, 0x00], "u.csv", "", "trace", "scenario").unwrap_err();
+    let e = from_upload(&[0xff, 0xfe, 0x00], "u.csv", "", "trace", "scenario", None).unwrap_err();
     assert_eq!(e.field, "trace", "{e}");
     // Options: a server path is refused, unknown and bad values are named.
     for (params, field) in [
@@ -1260,7 +1359,7 @@ fn nbdl_uploads_build_the_scenario_and_name_request_fields() {
         ("tilt=x", "scenario/tilt"),
         ("duration=-1", "scenario/duration"),
     ] {
-        let e = from_upload(&bytes, "u.csv", params, "trace", "scenario").unwrap_err();
+        let e = from_upload(&bytes, "u.csv", params, "trace", "scenario", None).unwrap_err();
         assert_eq!(e.field, field, "{params}: {e}");
     }
 }

@@ -694,12 +694,22 @@ impl CalibrationRequest {
                 .first()
                 .and_then(|s| s.name.clone())
                 .unwrap_or_else(|| self.trace_field(0));
+            // Without `tilt`, the run starts at its estimated inclination,
+            // which needs the model's initial head-T1 vector (a model that
+            // does not prepare is reported by the request below).
+            let model = models
+                .prepare(
+                    Some(self.model.as_deref().unwrap_or(NBDL_MODEL)),
+                    self.min_stim,
+                )
+                .ok();
             match collic_control::nbdl::from_upload(
                 bytes,
                 &source,
                 params,
                 &self.trace_field(0),
                 "scenario",
+                model.as_ref().map(|m| &m.model),
             ) {
                 Ok(sc) => {
                     let mut upload = self.clone();

@@ -49,6 +49,23 @@ fn an_uploaded_nbdl_run_is_its_own_scenario() {
         3,
         "head rotation and head x/z relative to T1"
     );
+    // Without `tilt` it starts at the run's estimated inclination on the
+    // request's model (here the default NBDL variant), as `validate nbdl`.
+    assert!(
+        case.scenario
+            .description
+            .ends_with("(inclination estimated from the run)"),
+        "{}",
+        case.scenario.description
+    );
+    let p0 = request("nbdl-frontal:tilt=0", &name)
+        .problem(&[Some(&bytes)], &models, &limits)
+        .expect("tilt=0");
+    let d0 = &p0.problem.objective.cases[0].scenario.description;
+    assert!(
+        d0.contains("initial inclination 0.0 deg") && !d0.contains("estimated"),
+        "{d0}"
+    );
     // Options after the colon apply; set/run/file are refused for uploads.
     request("nbdl-frontal:head=ao", &name)
         .problem(&[Some(&bytes)], &models, &limits)
@@ -77,10 +94,22 @@ fn an_uploaded_nbdl_run_is_its_own_scenario() {
     );
 
     // A record that ends before the head moves (the first 20 samples):
-    // ISO/TS 18571 cannot rate its channels, so the request is refused,
-    // naming the trace's column, instead of fitting a constant cost.
+    // too short to estimate the inclination from, so without `tilt` the
+    // request is refused naming it; with `tilt`, ISO/TS 18571 cannot rate
+    // its channels, so it is refused naming the trace's column, instead of
+    // fitting a constant cost.
     let tiny = text.lines().take(21).collect::<Vec<_>>().join("\n");
     let Err(e) = request("nbdl-frontal", &name).problem(&[Some(tiny.as_bytes())], &models, &limits)
+    else {
+        panic!("a record too short for the inclination estimate must be refused");
+    };
+    assert!(
+        e.0.iter().any(|f| f.field == "scenario/tilt"
+            && f.reason.contains("the record ends at 0.0095 s")),
+        "{e:?}"
+    );
+    let Err(e) =
+        request("nbdl-frontal:tilt=5", &name).problem(&[Some(tiny.as_bytes())], &models, &limits)
     else {
         panic!("a record without motion must be refused");
     };
@@ -91,7 +120,7 @@ fn an_uploaded_nbdl_run_is_its_own_scenario() {
         "{e:?}"
     );
     // The same record under the mse objective is a valid (if short) fit.
-    let mut mse = request("nbdl-frontal", &name);
+    let mut mse = request("nbdl-frontal:tilt=5", &name);
     mse.objective = serde_json::from_value(json!("mse")).expect("objective");
     mse.problem(&[Some(tiny.as_bytes())], &models, &limits)
         .expect("mse rates any record");

@@ -284,10 +284,26 @@ fn parse_list(s: &str) -> Vec<String> {
 /// here, in flag order) and the models (`--model` added when it is a file).
 pub fn request_of(args: &CalibrateArgs) -> Result<(CalibrationRequest, Vec<Vec<u8>>, Models)> {
     let (library, model_id) = resolve_model(&args.model)?;
+    // An NBDL run without `tilt` starts at its estimated inclination, which
+    // needs the model's initial head-T1 vector.
+    let sim = if args.scenario.iter().any(|s| s.starts_with("nbdl-frontal:")) {
+        let m = library
+            .load(&model_id)
+            .with_context(|| format!("--model {}", args.model.display()))?;
+        Some(
+            collic_sim::SimModel::new(&m)
+                .with_context(|| format!("--model {}: compiling", args.model.display()))?,
+        )
+    } else {
+        None
+    };
     let scenario = args
         .scenario
         .iter()
-        .map(|s| scenario_spec(s, &BTreeMap::new()).with_context(|| format!("--scenario {s}")))
+        .map(|s| {
+            scenario_spec(s, &BTreeMap::new(), sim.as_ref())
+                .with_context(|| format!("--scenario {s}"))
+        })
         .collect::<Result<Vec<_>>>()?;
     let (channels, weights) = match &args.channels {
         None => (None, None),
@@ -421,6 +437,17 @@ pub fn build_problem(args: &CalibrateArgs) -> Result<(Problem, CalibrationOption
 /// terminal, write the fit JSON (and SVG plots with `--plot`), print a summary.
 pub fn run_calibrate(args: CalibrateArgs) -> Result<ExitCode> {
     let (problem, opts) = build_problem(&args)?;
+    // An NBDL run's scenario: its source, inclination and named points.
+    if !args.quiet {
+        for c in problem
+            .objective
+            .cases
+            .iter()
+            .filter(|c| c.scenario.name == "nbdl-frontal")
+        {
+            eprintln!("{}: {}", c.name, c.scenario.description);
+        }
+    }
     // An inclined NBDL start (`nbdl-frontal:...,tilt=DEG`) is held by the
     // stimulation settled for it: `CalibrationRequest::problem` applies it.
     let names: Vec<String> = problem.free.iter().map(|f| f.name.clone()).collect();
@@ -534,7 +561,7 @@ pub fn write_fit(fit: &Fit, path: &Path) -> Result<()> {
 /// Run `synth`: simulate and write a trace CSV.
 pub fn run_synth(args: SynthArgs) -> Result<ExitCode> {
     let kind: ControllerKind = args.controller.parse()?;
-    let sc = scenario_spec(&args.scenario, &BTreeMap::new())?
+    let sc = scenario_spec(&args.scenario, &BTreeMap::new(), None)?
         .resolve("--scenario", None)
         .map_err(|e| anyhow::anyhow!("--scenario {}: {}", args.scenario, e.reason))?;
     let mut params = BTreeMap::new();

@@ -79,13 +79,19 @@ pub fn prepare_model(spec: &Path, min_stim: f64) -> Result<(Models, Arc<Prepared
 
 /// `--scenario`: a built-in name (`nbdl-frontal:run=1636` or with `params`),
 /// a `.json` / `.toml` scenario file or an NBDL-format `.csv` run; `params`
-/// may set `duration` for files.
-pub fn scenario_spec(spec: &str, params: &BTreeMap<String, f64>) -> Result<ScenarioSpec> {
+/// may set `duration` for files. `model`, the model a calibration fits on,
+/// makes an `nbdl-frontal:` spec without `tilt` start at the run's
+/// estimated inclination (`collic_control::nbdl::from_spec`).
+pub fn scenario_spec(
+    spec: &str,
+    params: &BTreeMap<String, f64>,
+    model: Option<&SimModel>,
+) -> Result<ScenarioSpec> {
     let name = spec.split(':').next().unwrap_or(spec);
     // `nbdl-frontal:set=8g,run=N` / `file=PATH` (text options): the run file's own scenario.
     if let Some(rest) = spec.strip_prefix("nbdl-frontal:") {
         if !rest.trim().is_empty() {
-            let mut sc = collic_control::nbdl::from_spec(rest)
+            let mut sc = collic_control::nbdl::from_spec(rest, model)
                 .with_context(|| format!("--scenario `{spec}`"))?;
             if let Some(d) = params.get("duration") {
                 sc.duration = *d;
@@ -143,7 +149,7 @@ pub fn scenario_spec(spec: &str, params: &BTreeMap<String, f64>) -> Result<Scena
 
 /// The scenario of [`scenario_spec`].
 pub fn load_scenario(spec: &str, params: &BTreeMap<String, f64>) -> Result<Scenario> {
-    scenario_spec(spec, params)?
+    scenario_spec(spec, params, None)?
         .resolve("--scenario", None)
         .map_err(|e| anyhow::anyhow!("{}", e.reason))
 }

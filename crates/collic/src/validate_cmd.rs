@@ -252,21 +252,6 @@ enum TiltSource {
     FolderMedian,
 }
 
-/// Whether a run's head x and z displacements pass their accelerometer
-/// check, so that [`nbdl::estimate_tilt`] can read them.
-fn displacements_trusted(checks: &[nbdl::ChannelCheck]) -> bool {
-    !checks
-        .iter()
-        .any(|c| c.inconsistent && c.channel != "head_roty_deg")
-}
-
-/// Median of a list (`None` when it is empty).
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    (n > 0).then(|| 0.5 * (v[(n - 1) / 2] + v[n / 2]))
-}
-
 fn point_options(fit: &FitSettings) -> Result<NbdlOptions> {
     Ok(NbdlOptions {
         head: HeadPoint::parse(&fit.head).context("--head")?,
@@ -345,17 +330,19 @@ fn load_runs(
                 }
             }
         }
-        let trusted = median(
+        let trusted = nbdl::median(
             parsed
                 .iter()
-                .filter(|(_, (_, _, s, c))| *s == TiltSource::Estimate && displacements_trusted(c))
+                .filter(|(_, (_, _, s, c))| {
+                    *s == TiltSource::Estimate && nbdl::displacements_trusted(c)
+                })
                 .map(|(_, (_, t, _, _))| *t)
                 .collect(),
         );
         let mut runs = vec![];
         for (path, (r, mut t, mut source, checks)) in parsed {
             if let (TiltSource::Estimate, Some(m)) = (source, trusted) {
-                if !displacements_trusted(&checks) {
+                if !nbdl::displacements_trusted(&checks) {
                     (t, source) = (m, TiltSource::FolderMedian);
                 }
             }
@@ -851,7 +838,8 @@ fn run_nbdl(a: NbdlArgs) -> Result<ExitCode> {
                     run.label,
                     run.tilt.to_degrees()
                 );
-            } else if run.tilt_source == TiltSource::Estimate && !displacements_trusted(&run.checks)
+            } else if run.tilt_source == TiltSource::Estimate
+                && !nbdl::displacements_trusted(&run.checks)
             {
                 println!(
                     "{} {}: initial inclination {:.1} deg, its own estimate although a head displacement channel fails its accelerometer check (no other run of the folder passes it)",

@@ -243,6 +243,59 @@ fn controllers_and_scenario_simulation_work_end_to_end() {
 /// JSON report and one SVG per run; the broken file is named with its
 /// line and column and makes the exit code 1. Small search budget (the
 /// test checks the command, not the fit quality).
+/// `collic calibrate` on an NBDL run starts, like `validate nbdl`, at the
+/// run's estimated inclination unless the spec gives `tilt`, and says which.
+#[test]
+fn calibrate_an_nbdl_run_starts_at_its_estimated_inclination() {
+    let Some(sh) = shared() else { return };
+    let run = sh.join("data/nbdl-8g-frontal/nbdl_8g_frontal_run1596.csv");
+    if !run.is_file() {
+        println!("SKIP: {} not found", run.display());
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("collic-calibrate-tilt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out_json = dir.join("fit.json");
+    let fit = |spec: &str| {
+        let (code, out, err) = collic(&[
+            "calibrate",
+            "--scenario",
+            spec,
+            "--controller",
+            "pd",
+            "--model",
+            "hyoid-1.2-nbdl",
+            "--objective",
+            "iso18571",
+            "--swarm",
+            "6",
+            "--generations",
+            "2",
+            "--refine-iterations",
+            "1",
+            "-o",
+            out_json.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{out}\n{err}");
+        err.lines()
+            .find(|l| l.contains("NBDL frontal volunteer run"))
+            .unwrap_or_else(|| panic!("no scenario line: {err}"))
+            .to_string()
+    };
+    let auto = fit(&format!("nbdl-frontal:file={}", run.display()));
+    assert!(
+        auto.ends_with("(inclination estimated from the run)")
+            && !auto.contains("initial inclination 0.0 deg"),
+        "{auto}"
+    );
+    let zero = fit(&format!("nbdl-frontal:file={},tilt=0", run.display()));
+    assert!(
+        zero.contains("initial inclination 0.0 deg") && !zero.contains("estimated"),
+        "{zero}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// A record shorter than the 250 ms window is rated on what it has and
 /// says so; one that ends before the head moves is not fitted: without
 /// `--tilt` its inclination cannot be estimated, with it no channel can be
