@@ -1083,8 +1083,35 @@ pub fn from_spec(
             })?
         }
     };
-    let run = RunFile::load(&path)?;
-    let how = tilt.apply(&mut opts, &run, model, path.parent())?;
+    build(&path, opts, tilt, model)
+}
+
+/// The `nbdl-frontal` scenario of a run file with the default options,
+/// fitted on `model` when given: then it starts at the run's estimated
+/// inclination ([`auto_tilt`]), else upright (the `--scenario RUN.csv` form).
+pub fn from_file(
+    path: &Path,
+    model: Option<&collic_sim::SimModel>,
+) -> Result<Scenario, ControlError> {
+    build(path, NbdlOptions::default(), TiltSpec::Absent, model)
+}
+
+fn build(
+    path: &Path,
+    mut opts: NbdlOptions,
+    tilt: TiltSpec,
+    model: Option<&collic_sim::SimModel>,
+) -> Result<Scenario, ControlError> {
+    let run = RunFile::load(path)?;
+    // The folder of a bare file name is the working directory.
+    let folder = path.parent().map(|p| {
+        if p.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            p
+        }
+    });
+    let how = tilt.apply(&mut opts, &run, model, folder)?;
     let mut sc = scenario(&run, &opts)?;
     sc.description += &how;
     Ok(sc)
@@ -1484,12 +1511,18 @@ impl std::error::Error for UploadProblem {}
 /// `bytes` are the upload (UTF-8, a leading BOM is skipped), `source`
 /// names it in messages (the upload's file name), `params` the part of
 /// the scenario spec after `nbdl-frontal:` (may be empty): `head=cg|ao`,
-/// `t1=ao|joint`, `duration=S`, `tilt=DEG`; `set`, `run` and `file` are
-/// refused (an upload is its own run, and a service must not read paths
-/// a client names). `trace_field` and `scenario_field` are the request
-/// fields errors are reported under (`trace`, `scenario`): a file problem
-/// becomes `trace/<column>` (message with the line), an option problem
-/// `scenario/<option>`. Nothing is read from disk.
+/// `t1=ao|joint`, `duration=S`, `tilt=DEG|auto`; `set`, `run` and `file`
+/// are refused (an upload is its own run, and a service must not read
+/// paths a client names). `model`, the model the upload is fitted on,
+/// makes an upload without `tilt` start at its estimated inclination
+/// ([`auto_tilt`] without a folder: its own estimate); without it, no
+/// `tilt` is 0 and `tilt=auto` an error. `trace_field` and
+/// `scenario_field` are the request fields errors are reported under
+/// (`trace`, `scenario`): a file problem becomes `trace/<column>` (message
+/// with the line), an option problem `scenario/<option>` (a record too
+/// short for the inclination estimate: `scenario/tilt`, the option that
+/// avoids it), a model without the NBDL markers `model`. Nothing is read
+/// from disk.
 pub fn from_upload(
     bytes: &[u8],
     source: &str,
@@ -1553,9 +1586,15 @@ pub fn from_upload(
             None => format!("{source}: {}", e.message),
         },
     })?;
+    // A model without the NBDL markers is the model's fault; a record too
+    // short for the estimate is reported under the option that avoids it.
     let how = tilt
         .apply(&mut opts, &run, model, None)
         .map_err(|e| match e {
+            ControlError::Input { field, message } if field.starts_with("model") => UploadProblem {
+                field: "model".into(),
+                message: format!("{field}: {message}"),
+            },
             ControlError::Input { message, .. } => opt_err("tilt", message),
             other => opt_err("tilt", other.to_string()),
         })?;

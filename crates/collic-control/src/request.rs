@@ -198,6 +198,18 @@ impl ScenarioSpec {
         field: &str,
         max_duration_s: Option<f64>,
     ) -> Result<Scenario, FieldError> {
+        self.resolve_on(field, max_duration_s, None)
+    }
+
+    /// [`ScenarioSpec::resolve`] for a calibration on `model`: a built-in
+    /// `nbdl-frontal` run then starts at its estimated inclination
+    /// ([`Scenario::builtin_on`]).
+    pub fn resolve_on(
+        &self,
+        field: &str,
+        max_duration_s: Option<f64>,
+        model: Option<&SimModel>,
+    ) -> Result<Scenario, FieldError> {
         let sc = match self {
             ScenarioSpec::Builtin(spec) => {
                 let (name, rest) = spec.split_once(':').unwrap_or((spec.as_str(), ""));
@@ -211,7 +223,7 @@ impl ScenarioSpec {
                     ));
                 }
                 let params = parse_assignments(rest, field)?;
-                Scenario::builtin(name, &params)
+                Scenario::builtin_on(name, &params, model)
                     .map_err(|e| FieldError::new(field, e.to_string()))?
             }
             ScenarioSpec::Inline(v) => {

@@ -524,7 +524,7 @@ impl Scenario {
                     u32::MAX as f64,
                     "NBDL run number: the run file of that number in any \
                      $COLLIC_SHARED/data/nbdl-<set>-frontal/ folder (the spec form \
-                     `nbdl-frontal:set=8g,run=N`, `nbdl-frontal:file=PATH` also takes head=cg|ao, t1=ao|joint, tilt=DEG|auto: without it, a calibration starts at the run's estimated inclination)",
+                     `nbdl-frontal:set=8g,run=N`, `nbdl-frontal:file=PATH` also takes head=cg|ao, t1=ao|joint, tilt=DEG|auto; a calibration starts at the run's estimated inclination unless tilt=DEG is given)",
                 ),
             ],
             "lateral-pulse" => vec![
@@ -555,6 +555,17 @@ impl Scenario {
     /// defaults to `../shared`; see [`crate::nbdl::from_spec`] for the
     /// other options).
     pub fn builtin(name: &str, params: &BTreeMap<String, f64>) -> Result<Scenario, ControlError> {
+        Scenario::builtin_on(name, params, None)
+    }
+
+    /// [`Scenario::builtin`] for a calibration on `model`: `nbdl-frontal`
+    /// then starts at the run's estimated inclination
+    /// ([`crate::nbdl::from_spec`]).
+    pub fn builtin_on(
+        name: &str,
+        params: &BTreeMap<String, f64>,
+        model: Option<&collic_sim::SimModel>,
+    ) -> Result<Scenario, ControlError> {
         let p = Params::resolve(name, &Scenario::builtin_schema(name)?, params)?;
         let mut s = match name {
             "dil-braking" => dil_braking(),
@@ -568,7 +579,7 @@ impl Scenario {
                         format!("{run} is not a run number"),
                     ));
                 }
-                crate::nbdl::from_spec(&format!("run={}", run as u32), None)?
+                crate::nbdl::from_spec(&format!("run={}", run as u32), model)?
             }
             "lateral-pulse" => lateral_pulse(p.get("peak_g"), p.get("pulse_duration")),
             _ => unreachable!("builtin_schema rejected unknown names"),

@@ -370,7 +370,8 @@ impl Target {
                     format!("channel `{}`", self.column_or_channel()),
                     format!(
                         "{} cannot rate it over the window {a:.4}-{b:.4} s ({} samples, values {:.4e} to {:.4e} {}): {why}; \
-                         give a record that covers the motion, or use the mse objective",
+                         the rating needs a channel that moves over the window: give a record or window \
+                         that covers the motion, choose other channels, or use the mse objective",
                         metric.name(),
                         self.values.len(),
                         span.0,

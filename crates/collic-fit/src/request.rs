@@ -316,6 +316,16 @@ pub struct Prepared {
     pub options: CalibrationOptions,
 }
 
+/// The request field of scenario `k`: `scenario`, or `scenario/k` when the
+/// request gives several.
+fn scenario_field(many: bool, k: usize) -> String {
+    if many {
+        format!("scenario/{k}")
+    } else {
+        "scenario".into()
+    }
+}
+
 fn fit_error(field: &str, e: FitError) -> FieldError {
     FieldError::new(field, e.to_string())
 }
@@ -722,7 +732,11 @@ impl CalibrationRequest {
                     // objective cannot rate is the trace's fault.
                     return upload.problem(&[], models, limits).map_err(|mut e| {
                         for f in &mut e.0 {
-                            if let Some(col) = f.field.strip_prefix("scenario/") {
+                            if let Some(col) = f
+                                .field
+                                .strip_prefix("scenario/")
+                                .filter(|c| collic_control::nbdl::CHANNELS.contains(c))
+                            {
                                 f.field = format!("{}/{col}", self.trace_field(0));
                             }
                         }
@@ -735,20 +749,28 @@ impl CalibrationRequest {
                 }
             }
         }
+        let model = match models.prepare(self.model.as_deref(), self.min_stim) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                errs.push(e);
+                None
+            }
+        };
+        // On the model (a built-in NBDL run starts at its estimated
+        // inclination, which needs the model's geometry).
         let scenarios: Vec<Scenario> = self
             .scenario
             .0
             .iter()
             .enumerate()
             .filter_map(|(k, s)| {
-                let field = if many {
-                    format!("scenario/{k}")
-                } else {
-                    "scenario".into()
-                };
-                s.resolve(&field, limits.max_scenario_s)
-                    .map_err(|e| errs.push(e))
-                    .ok()
+                s.resolve_on(
+                    &scenario_field(many, k),
+                    limits.max_scenario_s,
+                    model.as_ref().map(|m| &m.model),
+                )
+                .map_err(|e| errs.push(e))
+                .ok()
             })
             .collect();
         let specs = self.trace_specs();
@@ -759,13 +781,6 @@ impl CalibrationRequest {
                 Err(e) => errs.push(e),
             }
         }
-        let model = match models.prepare(self.model.as_deref(), self.min_stim) {
-            Ok(m) => Some(m),
-            Err(e) => {
-                errs.push(e);
-                None
-            }
-        };
         if !specs.is_empty()
             && scenarios.len() == self.scenario.0.len()
             && self.scenario.0.len() != 1
@@ -833,7 +848,7 @@ impl CalibrationRequest {
         };
         let mut cases = vec![];
         if loaded.is_empty() {
-            for sc in &scenarios {
+            for (k, sc) in scenarios.iter().enumerate() {
                 let w = window_for(sc)?;
                 let chosen: Vec<(String, f64)> = match &channels {
                     Some(c) if !all => c.clone(),
@@ -860,8 +875,9 @@ impl CalibrationRequest {
                         )
                     })?;
                 for t in &targets {
-                    t.rating_check(metric)
-                        .map_err(|e| fit_error(&format!("scenario/{}", t.channel), e))?;
+                    t.rating_check(metric).map_err(|e| {
+                        fit_error(&format!("{}/{}", scenario_field(many, k), t.channel), e)
+                    })?;
                 }
                 cases.push(Case {
                     name: describe(sc),

@@ -8,6 +8,16 @@ use collic_model::library::ModelLibrary;
 use serde_json::json;
 use std::path::PathBuf;
 
+fn first_path() -> PathBuf {
+    let shared = std::env::var("COLLIC_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
+    collic_control::nbdl::run_files(&shared.join("data/nbdl-8g-frontal"))
+        .ok()
+        .and_then(|r| r.into_iter().next())
+        .unwrap_or_default()
+}
+
 fn first_run() -> Option<(String, Vec<u8>)> {
     let shared = std::env::var("COLLIC_SHARED")
         .map(PathBuf::from)
@@ -66,6 +76,27 @@ fn an_uploaded_nbdl_run_is_its_own_scenario() {
         d0.contains("initial inclination 0.0 deg") && !d0.contains("estimated"),
         "{d0}"
     );
+    // The service's built-in form `nbdl-frontal:run=N` (a run of the
+    // server's data folders) starts at the estimate as well.
+    if std::env::var_os("COLLIC_SHARED").is_some() {
+        let run =
+            collic_control::nbdl::run_number(std::path::Path::new(&name)).expect("run number");
+        let builtin = CalibrationRequest::from_json(&json!({
+            "controller": "pd", "scenario": format!("nbdl-frontal:run={run}"),
+            "objective": "iso18571", "model": "hyoid-1.2-nbdl",
+        }))
+        .expect("request")
+        .problem(&[], &models, &limits)
+        .expect("a built-in NBDL run");
+        assert_eq!(
+            builtin.problem.objective.cases[0].scenario.description,
+            case.scenario
+                .description
+                .replace(&name, &format!("{}", first_path().display())),
+        );
+    } else {
+        println!("SKIP: the built-in nbdl-frontal:run=N form needs $COLLIC_SHARED");
+    }
     // Options after the colon apply; set/run/file are refused for uploads.
     request("nbdl-frontal:head=ao", &name)
         .problem(&[Some(&bytes)], &models, &limits)

@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use collic_control::request::{Models, PreparedModel, ScenarioSpec};
-use collic_control::scenario::{self, Scenario, BUILTINS};
+use collic_control::scenario::{Scenario, BUILTINS};
 use collic_control::{ParamSpec, Params};
 use collic_model::library::{ModelLibrary, DEFAULT_MODEL_ID};
 use collic_model::Model;
@@ -119,7 +119,7 @@ pub fn scenario_spec(
         .map(str::to_ascii_lowercase);
     let mut sc = match ext.as_deref() {
         Some("json") | Some("toml") => Scenario::load(path)?,
-        Some("csv") => scenario::nbdl_frontal_from_csv(path)?,
+        Some("csv") => collic_control::nbdl::from_file(path, model)?,
         _ => bail!(
             "`{spec}`: not a built-in scenario ({}) nor a .json, .toml or .csv scenario file",
             BUILTINS.join(", ")

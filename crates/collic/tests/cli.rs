@@ -237,12 +237,6 @@ fn controllers_and_scenario_simulation_work_end_to_end() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// `collic validate nbdl` on a folder it has never seen (two public 8 g
-/// runs copied under other names, plus a broken file): one line per run
-/// with the mean-of-others baseline, the closing line of issue 13, the
-/// JSON report and one SVG per run; the broken file is named with its
-/// line and column and makes the exit code 1. Small search budget (the
-/// test checks the command, not the fit quality).
 /// `collic calibrate` on an NBDL run starts, like `validate nbdl`, at the
 /// run's estimated inclination unless the spec gives `tilt`, and says which.
 #[test]
@@ -378,13 +372,19 @@ fn validate_nbdl_rates_a_short_record_on_what_it_has_and_refuses_one_without_mot
         err.contains("tiny_run3.csv")
             && err.contains("channel `head_")
             && err.contains("`: iso18571 cannot rate it over the window 0.0000-0.0090 s")
-            && err.contains("give a record that covers the motion"),
+            && err.contains("give a record or window that covers the motion"),
         "{err}"
     );
     assert!(!out.contains("tiny_run3 pd"), "{out}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `collic validate nbdl` on a folder it has never seen (two public 8 g
+/// runs copied under other names, plus a broken file): one line per run
+/// with the mean-of-others baseline, the closing line of issue 13, the
+/// JSON report and one SVG per run; the broken file is named with its
+/// line and column and makes the exit code 1. Small search budget (the
+/// test checks the command, not the fit quality).
 #[test]
 fn validate_nbdl_fits_any_folder_in_the_format() {
     let Some(sh) = shared() else { return };
