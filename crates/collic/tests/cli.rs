@@ -251,25 +251,19 @@ fn calibrate_an_nbdl_run_starts_at_its_estimated_inclination() {
     std::fs::create_dir_all(&dir).unwrap();
     let out_json = dir.join("fit.json");
     let fit = |spec: &str| {
-        let (code, out, err) = collic(&[
-            "calibrate",
-            "--scenario",
-            spec,
-            "--controller",
-            "pd",
-            "--model",
-            "hyoid-1.2-nbdl",
-            "--objective",
-            "iso18571",
+        let mut args = vec!["calibrate", "--scenario", spec, "--controller", "pd"];
+        args.extend(["--model", "hyoid-1.2-nbdl", "--objective", "iso18571"]);
+        // The smallest search: the test checks the scenario line, not the fit.
+        args.extend([
             "--swarm",
-            "6",
+            "4",
             "--generations",
-            "2",
-            "--refine-iterations",
             "1",
-            "-o",
-            out_json.to_str().unwrap(),
+            "--refine-iterations",
+            "0",
         ]);
+        args.extend(["-o", out_json.to_str().unwrap()]);
+        let (code, out, err) = collic(&args);
         assert_eq!(code, 0, "{out}\n{err}");
         err.lines()
             .find(|l| l.contains("NBDL frontal volunteer run"))
@@ -311,25 +305,7 @@ fn validate_nbdl_rates_a_short_record_on_what_it_has_and_refuses_one_without_mot
     std::fs::write(runs.join("cut_run2.csv"), head(401)).unwrap();
     std::fs::write(runs.join("tiny_run3.csv"), head(20)).unwrap();
     let report = dir.join("report.json");
-    let budget = [
-        "--controller",
-        "pd",
-        "--swarm",
-        "6",
-        "--generations",
-        "2",
-        "--refine-iterations",
-        "1",
-    ];
-    let mut args = vec![
-        "validate",
-        "nbdl",
-        runs.to_str().unwrap(),
-        "-o",
-        report.to_str().unwrap(),
-    ];
-    args.extend(budget);
-    let (code, out, err) = collic(&args);
+    let (code, out, err) = validate_pd_tiny(&runs, &report, &[]);
     assert_eq!(code, 1, "{out}\n{err}");
     assert!(
         err.contains("tiny_run3.csv: time: the record ends at 0.0095 s")
@@ -364,9 +340,7 @@ fn validate_nbdl_rates_a_short_record_on_what_it_has_and_refuses_one_without_mot
     // rated: the head has not moved yet.
     std::fs::remove_file(runs.join("full_run1.csv")).unwrap();
     std::fs::remove_file(runs.join("cut_run2.csv")).unwrap();
-    let mut args = vec!["validate", "nbdl", runs.to_str().unwrap(), "--tilt", "5"];
-    args.extend(budget);
-    let (code, out, err) = collic(&args);
+    let (code, out, err) = validate_pd_tiny(&runs, &report, &["--tilt", "5"]);
     assert_ne!(code, 0, "{out}\n{err}");
     assert!(
         err.contains("tiny_run3.csv")
