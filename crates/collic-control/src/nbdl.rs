@@ -1162,9 +1162,9 @@ impl TiltSpec {
             (_, Some(m)) => m,
         };
         let v0 = initial_vector(model, opts)?;
-        let (t, source) = auto_tilt(run, v0, folder)?;
+        let (t, pick) = auto_tilt(run, v0, folder)?;
         opts.tilt = t;
-        Ok(format!(" (inclination {source})"))
+        Ok(format!(" (inclination {})", pick.describe()))
     }
 }
 
@@ -1194,32 +1194,59 @@ pub fn auto_tilt(
     run: &RunFile,
     v0: [f64; 2],
     folder: Option<&Path>,
-) -> Result<(f64, &'static str), ControlError> {
+) -> Result<(f64, TiltPick), ControlError> {
     let own = estimate_tilt(run, v0)?;
-    if displacements_trusted(&accelerometer_check(run)) {
-        return Ok((own, "estimated from the run"));
-    }
+    let trusted = displacements_trusted(&accelerometer_check(run));
     let me = Path::new(&run.source);
-    let others = match folder {
-        Some(f) => run_files(f)?
+    let others: Vec<f64> = match folder {
+        Some(f) if !trusted => run_files(f)?
             .iter()
             .filter(|p| p.file_name() != me.file_name())
             .filter_map(|p| RunFile::load(p).ok())
             .filter(|r| displacements_trusted(&accelerometer_check(r)))
             .filter_map(|r| estimate_tilt(&r, v0).ok())
             .collect(),
-        None => vec![],
+        _ => vec![],
     };
-    Ok(match median(others) {
-        Some(m) => (
-            m,
-            "the median estimate of the folder's other runs: a head displacement channel fails its accelerometer check",
-        ),
-        None => (
-            own,
-            "its own estimate although a head displacement channel fails its accelerometer check",
-        ),
-    })
+    Ok(pick_tilt(own, trusted, &others))
+}
+
+/// Which inclination [`pick_tilt`] took.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TiltPick {
+    /// The run's own estimate (its displacements pass their check).
+    Estimate,
+    /// The median estimate of the folder's other runs that pass theirs.
+    FolderMedian,
+    /// The run's own estimate although its displacements fail their check
+    /// (no folder, or no other run passes).
+    EstimateDespiteCheck,
+}
+
+impl TiltPick {
+    /// Where the inclination came from, in words.
+    pub fn describe(self) -> &'static str {
+        match self {
+            TiltPick::Estimate => "estimated from the run",
+            TiltPick::FolderMedian => "the median estimate of the folder's other runs: a head displacement channel fails its accelerometer check",
+            TiltPick::EstimateDespiteCheck => "its own estimate although a head displacement channel fails its accelerometer check",
+        }
+    }
+}
+
+/// The inclination rule of [`auto_tilt`] (and of `collic validate nbdl`,
+/// which has its folder's estimates in memory): the run's `own` estimate
+/// when its head displacements are `trusted`, else the median of `others`
+/// (the estimates of the folder's other runs that pass their check), else
+/// `own` after all.
+pub fn pick_tilt(own: f64, trusted: bool, others: &[f64]) -> (f64, TiltPick) {
+    if trusted {
+        return (own, TiltPick::Estimate);
+    }
+    match median(others.to_vec()) {
+        Some(m) => (m, TiltPick::FolderMedian),
+        None => (own, TiltPick::EstimateDespiteCheck),
+    }
 }
 
 /// Estimate a run's initial inclination from its own kinematics: the head

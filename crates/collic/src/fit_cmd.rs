@@ -286,13 +286,9 @@ pub fn request_of(args: &CalibrateArgs) -> Result<(CalibrationRequest, Vec<Vec<u
     let (library, model_id) = resolve_model(&args.model)?;
     // An NBDL run without `tilt` starts at its estimated inclination, which
     // needs the model's initial head-T1 vector.
-    let estimates = |s: &str| {
-        let nbdl = s.starts_with("nbdl-frontal:") || s.to_ascii_lowercase().ends_with(".csv");
-        nbdl && !s
-            .split(',')
-            .any(|kv| kv.trim().starts_with("tilt=") && kv.trim() != "tilt=auto")
-    };
-    let sim = if args.scenario.iter().any(|s| estimates(s)) {
+    let run_file =
+        |s: &str| s.starts_with("nbdl-frontal:") || s.to_ascii_lowercase().ends_with(".csv");
+    let sim = if args.scenario.iter().any(|s| run_file(s)) {
         let m = library
             .load(&model_id)
             .with_context(|| format!("--model {}", args.model.display()))?;

@@ -330,20 +330,21 @@ fn load_runs(
                 }
             }
         }
-        let trusted = nbdl::median(
-            parsed
-                .iter()
-                .filter(|(_, (_, _, s, c))| {
-                    *s == TiltSource::Estimate && nbdl::displacements_trusted(c)
-                })
-                .map(|(_, (_, t, _, _))| *t)
-                .collect(),
-        );
+        let trusted: Vec<f64> = parsed
+            .iter()
+            .filter(|(_, (_, _, s, c))| {
+                *s == TiltSource::Estimate && nbdl::displacements_trusted(c)
+            })
+            .map(|(_, (_, t, _, _))| *t)
+            .collect();
         let mut runs = vec![];
         for (path, (r, mut t, mut source, checks)) in parsed {
-            if let (TiltSource::Estimate, Some(m)) = (source, trusted) {
-                if !nbdl::displacements_trusted(&checks) {
-                    (t, source) = (m, TiltSource::FolderMedian);
+            if source == TiltSource::Estimate {
+                // The rule of `nbdl::auto_tilt`, on the estimates above.
+                let pick;
+                (t, pick) = nbdl::pick_tilt(t, nbdl::displacements_trusted(&checks), &trusted);
+                if pick == nbdl::TiltPick::FolderMedian {
+                    source = TiltSource::FolderMedian;
                 }
             }
             let o = NbdlOptions {
